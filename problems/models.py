@@ -307,6 +307,8 @@ class PayloadSystem:
         self.f_energy = ca.Function("energy", [xs], [sub(T), sub(U)], ["x"], ["T", "U"])
         self.f_power = ca.Function("power", [xs, u, w], [sub(power)], ["x", "u", "w"], ["power"])
         self.f_positions = ca.Function("positions", [xs], [sub(pos)], ["x"], ["pos"])
+        vel = ca.horzcat(*[ca.jtimes(b_, q, qd) for b_ in bodies])
+        self.f_velocities = ca.Function("velocities", [xs], [sub(vel)], ["x"], ["vel"])
         self.f_accelerations = ca.Function("acc", [xs, u, w], [sub(acc)], ["x", "u", "w"], ["acc"])
         self.f_thrust_directions = ca.Function("thrust_dirs", [xs], [sub(ca.horzcat(*thrust_dirs))])
         self.f_cable_directions = ca.Function("rhos", [xs], [sub(ca.horzcat(*rhos))])
@@ -386,6 +388,11 @@ class PayloadSystem:
         """Payload position (3,) and quad positions (N, 3)."""
         pos = np.asarray(self.f_positions(self._check_x(x)))
         return pos[:, 0], pos[:, 1:].T
+
+    def velocities(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """Payload velocity (3,) and quad velocities (N, 3) in the world frame."""
+        vel = np.asarray(self.f_velocities(self._check_x(x)))
+        return vel[:, 0], vel[:, 1:].T
 
     def accelerations(self, x, u, w=None) -> tuple[np.ndarray, np.ndarray]:
         """Payload acceleration (3,) and quad accelerations (N, 3) in the world frame."""

@@ -1,0 +1,62 @@
+"""Metrics of one closed-loop run: plant-level outcomes beside solver-level statistics."""
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+
+from bench.sim import Trace
+from problems.scenarios import ScenarioInstance
+
+FAILED = {"inaccurate", "infeasible", "max_iter", "time_limit", "error"}
+
+
+def _stat(values: np.ndarray, fn) -> float:
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    return float(fn(v)) if v.size else float("nan")
+
+
+def run_metrics(inst: ScenarioInstance, trace: Trace) -> dict:
+    """The run's metrics as a flat dict (one row of the results table)."""
+    s = inst.system
+    X, Xr = trace.x, trace.x_ref
+    err = X[:, 0:6:2] - Xr[:, 0:6:2]  # payload position error (m)
+    rmse = np.sqrt(np.mean(err**2, axis=0)) if len(err) else np.full(3, np.nan)
+    q = X[:, 0::2]
+    deg = np.degrees
+    out: dict = {
+        "scenario": trace.scenario, "system": inst.scenario.system, "controller": trace.controller,
+        "backend": trace.backend or "", "settings": trace.settings,
+        "status": trace.status, "message": trace.message.splitlines()[0] if trace.message else "",
+        "n_steps": trace.n_steps, "n_steps_planned": inst.n_steps,
+        "rmse_x": float(rmse[0]), "rmse_y": float(rmse[1]), "rmse_z": float(rmse[2]),
+        "max_tracking_error": _stat(np.linalg.norm(err, axis=1), np.max),
+    }
+    for k in range(s.n_quads):
+        for name in (f"alpha{k + 1}", f"beta{k + 1}", f"phi{k + 1}", f"theta{k + 1}", f"psi{k + 1}"):
+            col = deg(q[:, s.q_index(name)])
+            out[f"{name}_min_deg"], out[f"{name}_max_deg"] = _stat(col, np.min), _stat(col, np.max)
+    du = trace.u_applied - inst.ref_window(0, max(trace.n_steps, 1))[1][: trace.n_steps]
+    out["control_effort"] = float(np.sum(du**2) * inst.dt)  # integral of |u - u_ref|^2
+    out["max_state_violation"] = _stat(inst.state_violation(X), np.max) if len(X) else float("nan")
+    out["max_input_violation"] = _stat(inst.actuators.violation(trace.u_applied).max(axis=-1, initial=0), np.max)
+    out["max_input_violation_cmd"] = _stat(inst.actuators.violation(trace.u_cmd).max(axis=-1, initial=0), np.max)
+    out["max_rotor_speed"] = _stat(np.abs(inst.actuators.rotor_speeds(trace.u_applied)), np.max)
+    statuses = Counter(trace.solve_status)
+    out["n_solves"] = int(np.sum(trace.n_solves))
+    out["n_failures"] = int(sum(n for st, n in statuses.items() if st in FAILED))
+    out["failure_statuses"] = ",".join(f"{st}:{n}" for st, n in sorted(statuses.items()) if st in FAILED)
+    sv = trace.solves
+    solve_t = sv["solve_time"]
+    out["solve_time_median"] = _stat(solve_t, np.median)
+    out["solve_time_p95"] = _stat(solve_t, lambda v: np.percentile(v, 95))
+    out["solve_time_max"] = _stat(solve_t, np.max)
+    out["controller_time_median"] = _stat(trace.controller_time, np.median)
+    out["controller_time_max"] = _stat(trace.controller_time, np.max)
+    out["setup_time"] = float(trace.setup_time)
+    out["overhead_median"] = _stat(sv["wall_time"] - solve_t, np.median)
+    out["iterations_median"] = _stat(sv["iterations"], np.median)
+    for f in ("primal_residual", "dual_residual", "duality_gap", "cost_error"):
+        out[f"{f}_max"] = _stat(sv[f], np.max)
+    return out

@@ -1,0 +1,109 @@
+"""Closed-loop simulation: a controller acting every dt on the nonlinear plant.
+
+Zero-order hold on the input, RK4 with substeps between control instants, rotor-level
+saturation through the mixers, additive disturbances. Every step is recorded; a failing
+controller or a diverging plant ends the run with that status, never with an exception.
+"""
+from __future__ import annotations
+
+import time
+import traceback
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from problems.controllers.base import Controller
+from problems.scenarios import ScenarioInstance
+
+SOLVE_FIELDS = ("solve_time", "setup_time", "wall_time", "iterations", "primal_residual",
+                "dual_residual", "duality_gap", "cost_error", "objective")
+
+
+@dataclass
+class Trace:
+    """Everything one closed-loop run recorded, one row per control step."""
+
+    scenario: str
+    controller: str
+    backend: str | None
+    settings: str
+    t: np.ndarray  # (K+1,)
+    x: np.ndarray  # (K+1, nx) plant states
+    x_ref: np.ndarray  # (K+1, nx)
+    u_cmd: np.ndarray  # (K, nu) what the controller asked for
+    u_applied: np.ndarray  # (K, nu) what the rotors delivered (+ thrust disturbances)
+    controller_time: np.ndarray  # (K,) wall time of each control() call
+    solve_status: list[str]  # (K,) status of the step's solve ("none" without a solve)
+    solves: dict[str, np.ndarray]  # SOLVE_FIELDS -> (K,) arrays, NaN without a solve
+    n_solves: np.ndarray  # (K,) solves per step (ILQR iterates)
+    setup_time: float
+    status: str = "completed"  # completed, error, diverged
+    message: str = ""
+    info: dict = field(default_factory=dict)
+
+    @property
+    def n_steps(self) -> int:
+        return len(self.u_cmd)
+
+
+def simulate(inst: ScenarioInstance, controller: Controller, *, substeps: int = 4,
+             n_steps: int | None = None, divergence_bound: float = 1e3) -> Trace:
+    """Run `controller` on the scenario's plant from its initial state."""
+    s = inst.system
+    K = inst.n_steps if n_steps is None else int(n_steps)
+    dt = inst.dt
+    stepper = s.stepper(substeps)
+    X = np.full((K + 1, s.nx), np.nan)
+    U_cmd = np.full((K, s.nu), np.nan)
+    U_app = np.full((K, s.nu), np.nan)
+    ctl_time = np.full(K, np.nan)
+    n_solves = np.zeros(K, dtype=int)
+    status_list = ["none"] * K
+    solves = {f: np.full(K, np.nan) for f in SOLVE_FIELDS}
+    X[0] = x = inst.x0
+    status, message, k_done = "completed", "", K
+    disturbances = inst.scenario.disturbances
+    saturate = inst.scenario.rotor_limits
+    w = np.zeros(s.nw)
+    for k in range(K):
+        t = k * dt
+        t0 = time.perf_counter()
+        try:
+            out = controller(k, x)
+        except Exception as exc:  # recorded, never raised: one bad controller must not end a sweep
+            status, message, k_done = "error", f"step {k}: {type(exc).__name__}: {exc}", k
+            controller_tb = traceback.format_exc(limit=4)
+            message += "\n" + controller_tb
+            break
+        ctl_time[k] = time.perf_counter() - t0
+        U_cmd[k] = out.u
+        n_solves[k] = len(out.results)
+        r = out.result
+        if r is not None:
+            status_list[k] = str(r.status)
+            for f in SOLVE_FIELDS:
+                v = getattr(r, f)
+                solves[f][k] = np.nan if v is None else v
+            # a step's solver time is the sum over its solves (ILQR iterates several)
+            solves["solve_time"][k] = sum(float(rr.solve_time) for rr in out.results)
+            solves["wall_time"][k] = sum(float(rr.wall_time) for rr in out.results)
+        u = inst.actuators.saturate(out.u) if saturate else out.u.copy()
+        w[:] = 0.0
+        for d in disturbances:
+            d.apply(t, u, w, s.n_quads)
+        U_app[k] = u
+        x = np.asarray(stepper(x, u, w, dt)).ravel()
+        X[k + 1] = x
+        if not np.all(np.isfinite(x)) or np.max(np.abs(x[0:6:2])) > divergence_bound:
+            status, message, k_done = "diverged", f"plant state diverged at step {k + 1}", k + 1
+            break
+    n = k_done  # steps with a recorded input
+    t_axis = dt * np.arange(K + 1)
+    x_ref, _ = inst.ref_window(0, K + 1)
+    return Trace(
+        scenario=inst.scenario.name, controller=controller.name, backend=controller.backend,
+        settings=controller.settings, t=t_axis[: n + 1], x=X[: n + 1], x_ref=x_ref[: n + 1],
+        u_cmd=U_cmd[:n], u_applied=U_app[:n], controller_time=ctl_time[:n],
+        solve_status=status_list[:n], solves={f: v[:n] for f, v in solves.items()},
+        n_solves=n_solves[:n], setup_time=controller.setup_time, status=status, message=message,
+    )

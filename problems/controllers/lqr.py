@@ -1,0 +1,28 @@
+"""LQR about the computed trim (thesis section 4.2), discrete-time with the scenario's Q, R.
+
+The thesis designs a continuous LQR (eq. 4.4) and runs it sampled at 0.02 s; we solve the
+discrete algebraic Riccati equation of the exact zero-order-hold model instead, which is
+the optimal sampled-data regulator for the same weights (the difference is O(dt)).
+Tracking: u = u_ref_k - K (x - x_ref_k), with the full-state reference of the scenario.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from problems.controllers.base import ControlOutput, Controller
+from solvers.lq import dlqr
+
+
+class LQRController(Controller):
+    name = "lqr"
+    description = "infinite-horizon discrete LQR about the trim (DARE), full-state reference tracking"
+
+    def setup(self) -> None:
+        inst = self.inst
+        x_eq, u_eq = inst.trim
+        self.A, self.B = self.system.linearize(x_eq, u_eq, dt=inst.dt)
+        self.K, self.P = dlqr(self.A, self.B, inst.Q, inst.R)
+
+    def control(self, k: int, x: np.ndarray) -> ControlOutput:
+        x_ref, u_ref = self.inst.ref_window(k, 1)
+        return ControlOutput(u=u_ref[0] - self.K @ (x - x_ref[0]))

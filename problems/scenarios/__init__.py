@@ -1,0 +1,184 @@
+"""Named scenarios: system, reference, duration, start, weights, constraints, disturbances,
+and the thesis' printed result for the table they reproduce. Scenarios are data;
+``Scenario.build()`` turns one into the matrices and trajectories a controller needs.
+
+Readings of the thesis written down here (docs/thesis_scenarios.md has the extraction):
+- Weights are diagonal in the thesis' interleaved state order, which is ours. Where the
+  thesis prints fewer entries than states, the missing entries are 1 (every entry it prints
+  after the payload's is 1 as well); where it prints more (the R of section 5.4.1 has 14
+  entries for 8 inputs, alternating 0.01 and 0.1) we read thrust 0.01, torques 0.1.
+- Table 4.4's weights for two quads are not printed (section 4.6's text is missing from
+  the thesis): it uses chapter 5's two-quad weights.
+- A scenario starts at rest in the hover trim at its reference's first point unless it
+  names another payload start (chapter 5: (0, 0, 0) and (-1, 1.5, 0)).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+
+from problems.actuators import Actuators
+from problems.models import PayloadSystem, Trim
+from problems.reference_state import state_reference
+from problems.systems import make_system
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """An additive disturbance from `start` (s) until `end` (s, None: to the end).
+
+    kind "thrust": `value` (N) added to the thrust of quad `quad` (None: every quad);
+    kind "force": `value` (3,) world-frame force (N) on the payload (quad None) or on a quad.
+    """
+
+    kind: str
+    value: float | tuple[float, float, float]
+    start: float = 0.0
+    end: float | None = None
+    quad: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("thrust", "force"):
+            raise ValueError(f"disturbance kind must be 'thrust' or 'force', got {self.kind!r}")
+        if self.kind == "force" and np.shape(self.value) != (3,):
+            raise ValueError("a 'force' disturbance needs a 3-vector value (N, world frame)")
+
+    def active(self, t: float) -> bool:
+        return t >= self.start - 1e-12 and (self.end is None or t < self.end - 1e-12)
+
+    def apply(self, t: float, u: np.ndarray, w: np.ndarray, n_quads: int) -> None:
+        """Add this disturbance at time t to the plant's input u and force vector w in place."""
+        if not self.active(t):
+            return
+        quads = range(n_quads) if self.quad is None else [self.quad]
+        if self.kind == "thrust":
+            for k in quads:
+                u[4 * k] += float(self.value)
+        elif self.quad is None:
+            w[0:3] += self.value
+        else:
+            w[3 + 3 * self.quad: 6 + 3 * self.quad] += self.value
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    system: str  # a name of problems.systems.SYSTEMS
+    reference: str  # a name of problems.references.REFERENCES
+    duration: float  # s
+    Q: tuple[float, ...]
+    R: tuple[float, ...]
+    Qf: tuple[float, ...] | None = None  # None: Q
+    reference_params: dict = field(default_factory=dict)
+    dt: float = 0.02
+    start: tuple[float, float, float] | None = None  # payload start; None: the reference's first point
+    cable_angles_deg: tuple[tuple[float, float], ...] | None = None  # formation; None: default
+    reference_mode: str = "hover"
+    # state bounds in the units they are printed in: positions m, angles deg: name -> (lo, hi)
+    state_bounds: dict = field(default_factory=dict)
+    rotor_limits: bool = True  # saturate the plant at the rotor limits; MPC constrains them
+    disturbances: tuple[Disturbance, ...] = ()
+    controllers: tuple[str, ...] = ()  # the controllers the thesis compares here
+    thesis: dict = field(default_factory=dict)  # controller -> (rmse_x, rmse_y, rmse_z) as printed
+    table: str = ""
+    horizon: int = 50  # default prediction horizon for receding-horizon controllers
+
+    def build(self) -> "ScenarioInstance":
+        return ScenarioInstance(self)
+
+
+def _diag(values: tuple[float, ...], n: int, what: str) -> np.ndarray:
+    """Diagonal weight of size n from the printed entries (see the module docstring)."""
+    v = np.ones(n)
+    k = min(n, len(values))
+    v[:k] = values[:k]
+    if np.any(v < 0) or not np.all(np.isfinite(v)):
+        raise ValueError(f"{what} weights must be finite and non-negative")
+    return np.diag(v)
+
+
+class ScenarioInstance:
+    """A built scenario: system, trim, reference samples, full-state reference, weights."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        from problems.references import make_reference
+
+        self.scenario = scenario
+        self.system: PayloadSystem = make_system(scenario.system)
+        s = self.system
+        self.dt = scenario.dt
+        self.n_steps = int(round(scenario.duration / scenario.dt))
+        self.cable_angles = (None if scenario.cable_angles_deg is None
+                             else np.radians(np.asarray(scenario.cable_angles_deg, float)))
+        self.trim: Trim = s.trim(self.cable_angles)
+        # sample the reference one horizon past the end so receding-horizon windows exist
+        self.reference = make_reference(scenario.reference, dt=scenario.dt, duration=scenario.duration,
+                                        **scenario.reference_params)
+        self.Q = _diag(scenario.Q, s.nx, "Q")
+        self.Qf = _diag(scenario.Qf or scenario.Q, s.nx, "Qf")
+        self.R = _diag(scenario.R, s.nu, "R")
+        self.actuators = Actuators.for_system(s)
+
+    @cached_property
+    def state_ref(self) -> tuple[np.ndarray, np.ndarray]:
+        """(X_ref (T, nx), U_ref (T, nu)) for every reference sample."""
+        r = self.reference
+        return state_reference(self.system, r.pos, r.vel, r.acc, dt=self.dt,
+                               mode=self.scenario.reference_mode, cable_angles=self.cable_angles)
+
+    def ref_window(self, k: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Reference states (n, nx) and inputs (n, nu) from step k, holding the last sample."""
+        X, U = self.state_ref
+        idx = np.minimum(np.arange(k, k + n), len(X) - 1)
+        return X[idx], U[idx]
+
+    @cached_property
+    def x0(self) -> np.ndarray:
+        """Initial state: at rest in the hover formation at the scenario's payload start."""
+        x = self.trim.x.copy()
+        start = self.reference.pos[0] if self.scenario.start is None else np.asarray(self.scenario.start, float)
+        x[0:6:2] = start
+        return x
+
+    @cached_property
+    def state_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) over the state in SI units (rad), +-inf where unbounded."""
+        s = self.system
+        lo, hi = np.full(s.nx, -np.inf), np.full(s.nx, np.inf)
+        for name, (a, b) in self.scenario.state_bounds.items():
+            i = s.x_index(name)
+            scale = 1.0 if name.lstrip("d") in ("xP", "yP", "zP") else np.pi / 180  # m or deg
+            lo[i] = -np.inf if a is None else a * scale
+            hi[i] = np.inf if b is None else b * scale
+        return lo, hi
+
+    def state_violation(self, X: np.ndarray) -> np.ndarray:
+        """Per-sample max violation of the declared state bounds (SI units, 0 inside)."""
+        lo, hi = self.state_bounds
+        v = np.maximum(np.asarray(X) - hi, lo - np.asarray(X))
+        return np.maximum(0.0, np.max(v, axis=-1, initial=0.0))
+
+
+SCENARIOS: dict[str, Scenario] = {}
+
+
+def register(s: Scenario) -> Scenario:
+    if s.name in SCENARIOS:
+        raise ValueError(f"scenario {s.name!r} registered twice")
+    SCENARIOS[s.name] = s
+    return s
+
+
+def get_scenario(name: str) -> Scenario:
+    try:
+        return SCENARIOS[name]
+    except KeyError:
+        raise ValueError(f"unknown scenario {name!r}; choose one of {sorted(SCENARIOS)}") from None
+
+
+
+# the scenario sets register themselves on import: one module per thesis chapter
+from problems.scenarios import ch4  # noqa: E402,F401
