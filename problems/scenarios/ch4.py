@@ -1,5 +1,7 @@
 """Chapter 4's scenarios: Tables 4.2, 4.3 and 4.4 (PD, LQR, ILQR on one and two quads)."""
-from problems.scenarios import Scenario, register
+from dataclasses import replace
+
+from problems.scenarios import SCENARIOS, Scenario, register
 
 # the thesis' weights (see the package docstring for how printed entries map to states)
 Q_ONE = (0.039, 5, 0.039, 5, 10, 50, 1.44, 0.00001, 0.65, 0.035, 0.65, 0.035, 1, 1, 1, 1)  # sec. 4.4
@@ -35,3 +37,12 @@ register(Scenario(
     controllers=("ilqr", "lqr"), table="4.4",
     thesis={"ilqr": (0.0027, 0.0041, 0.0055), "lqr": (0.035, 0.040, 0.017)},
 ))
+
+# The same tables with the quasi-static full-state reference (problems/reference_state.py):
+# the thesis' reading keeps the hover attitude and cable angles as the reference, so a
+# linear controller has no thrust/attitude feed-forward for the path's accelerations;
+# these variants give it one. Same thesis values: they reproduce the same tables.
+for _name in ("t4.2-three-doors", "t4.3-eight", "t4.3-spiral", "t4.4-spiral-two"):
+    _base = SCENARIOS[_name]
+    register(replace(_base, name=f"{_name}-qs", reference_mode="quasi_static",
+                     description=f"{_base.description} (quasi-static feed-forward reference)"))
