@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
 
 
 class Status(str, enum.Enum):
@@ -73,11 +74,13 @@ class QPResult:
     layer (cvxpy compilation, qpsolvers conversions, our own bookkeeping).
     Residuals follow qpsolvers' definitions (``qpsolvers.Solution``) and are NaN when no
     primal point was found; duals are None where a backend does not return them.
+    ``objective`` is 1/2 x'Px + q'x, for LQ problems the LQ cost (the same whichever QP
+    form was solved); ``extra`` holds backend details (e.g. which update path was taken).
     """
 
     backend: str
     status: Status
-    found: bool
+    found: bool  # the solver claimed an optimum (before any time-limit verdict)
     x: np.ndarray | None = None
     y: np.ndarray | None = None  # equality multipliers (A x = b)
     z: np.ndarray | None = None  # inequality multipliers (G x <= h)
@@ -96,11 +99,96 @@ class QPResult:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def success(self, profile: str | Profile | None = None) -> bool:
-        """Found, and primal, dual residuals and duality gap all within the profile's tolerance."""
+        """Whether this solve counts as solved to ``profile`` (default: the one it ran with).
+
+        The rule, the same for every backend: the solver claimed an optimum
+        (``status`` optimal, which also excludes an overrun time limit), ``x`` is finite, and
+        the primal residual is within the profile's tolerance. Optimality must then be
+        certified one of two ways: with duals, by the dual residual and the duality gap
+        both within tolerance; without duals (they are NaN here), by ``cost_error``
+        against a reference within tolerance. With neither, nothing certifies optimality
+        and the answer is False.
+        """
         tol = get_profile(profile or self.settings).tol
-        if not self.found or self.x is None:
+        if self.status is not Status.OPTIMAL or not self.found or self.x is None:
             return False
-        res = (self.primal_residual, self.dual_residual, self.duality_gap)
-        return all(np.isfinite(r) and r <= tol for r in res if not np.isnan(r)) and np.isfinite(
-            self.primal_residual
+        if not (np.all(np.isfinite(self.x)) and self.primal_residual <= tol):
+            return False
+        if not (np.isnan(self.dual_residual) and np.isnan(self.duality_gap)):
+            return bool(self.dual_residual <= tol and self.duality_gap <= tol)
+        return bool(self.cost_error <= tol)  # False when NaN: no reference given
+
+
+def _check_finite(name: str, v: np.ndarray, allow: str = "") -> None:
+    """Raise if ``v`` holds NaN, or an infinity other than the sign ``allow`` permits.
+
+    One comparison on the hot path (NaN fails every comparison); details only on failure.
+    """
+    ok = {"": np.isfinite(v), "+": v > -np.inf, "-": v < np.inf}[allow]
+    if ok.all():
+        return
+    i = int(np.flatnonzero(~ok)[0])
+    raise ValueError(
+        f"{name}[{i}] = {v[i]}: {name} must be finite"
+        + (f" (or {allow}inf for an absent bound)" if allow else "")
+        + "; remove the entry or replace it by a number"
+    )
+
+
+def _absmax(M: Any) -> float:
+    """Largest absolute entry of a dense or sparse matrix (0 for an empty one)."""
+    data = M.data if sp.issparse(M) else np.asarray(M)
+    return float(np.abs(data).max()) if data.size else 0.0
+
+
+def check_matrices(problem: Any) -> None:
+    """Validate the matrices of a qpsolvers.Problem: shapes, finiteness, symmetric P.
+
+    Raises ValueError naming the faulty entry and the fix. Split from the vector checks so
+    a session validates matrices only when they change, and vectors on every solve.
+    """
+    P = problem.P
+    if P is None or P.ndim != 2 or P.shape[0] != P.shape[1]:
+        raise ValueError(f"P must be a square matrix, got shape {getattr(P, 'shape', None)}")
+    n = P.shape[0]
+    for name in ("P", "G", "A"):
+        M = getattr(problem, name)
+        if M is None:
+            continue
+        if M.ndim != 2 or M.shape[1] != n:
+            raise ValueError(f"{name} has shape {M.shape}; it needs {n} columns (the size of P)")
+        data = M.data if sp.issparse(M) else np.asarray(M)
+        if not np.issubdtype(data.dtype, np.number):
+            raise ValueError(f"{name} must hold numbers, got dtype {data.dtype}")
+        if not np.all(np.isfinite(data)):
+            raise ValueError(f"{name} holds NaN or inf entries; all matrix entries must be finite")
+    asym = _absmax(P - P.T)
+    if asym > 1e-10 * max(1.0, _absmax(P)):
+        raise ValueError(
+            f"P is not symmetric (max |P - P^T| = {asym:.3g}); pass the symmetric part "
+            "(P + P.T) / 2, which defines the same quadratic cost"
         )
+
+
+def check_vectors(problem: Any) -> None:
+    """Validate the vectors of a qpsolvers.Problem against its matrices (see check_matrices)."""
+    n = problem.P.shape[0]
+    pairs = (("q", None, n, ""), ("h", "G", None, "+"), ("b", "A", None, ""),
+             ("lb", None, n, "-"), ("ub", None, n, "+"))
+    for name, mat, size, allow in pairs:
+        v = getattr(problem, name)
+        M = getattr(problem, mat) if mat else None
+        if mat and (v is None) != (M is None):
+            given, missing = (mat, name) if v is None else (name, mat)
+            raise ValueError(f"{given} is given without {missing}: pass both or neither")
+        if v is None:
+            if name == "q":
+                raise ValueError("q is missing: pass a cost vector of size n (zeros for none)")
+            continue
+        expected = M.shape[0] if M is not None else size
+        if v.ndim != 1 or v.shape[0] != expected:
+            what = f"the rows of {mat}" if mat else "the size of P"
+            raise ValueError(f"{name} has shape {v.shape}; it must be a vector of length "
+                             f"{expected} ({what})")
+        _check_finite(name, v, allow)
+

@@ -1,0 +1,174 @@
+"""cvxpy with each QP-capable solver it finds: one compiled DPP model per session.
+
+The model's Parameters are the vectors (q, b, h, lb, ub) and its constants the matrices, so
+a re-solve with new vectors only re-applies parameters to the cached canonicalisation (as
+the design notes measured, parameterising anything bigger makes compilation explode). A
+new matrix object, or a change in which bounds are finite, rebuilds and recompiles the
+model; that time is reported as ``setup_time``. Rows with infinite bounds are left out of
+the model (cvxpy rejects infinite parameter values), their multipliers reported as 0.
+"""
+from __future__ import annotations
+
+import time
+import warnings
+
+import cvxpy as cp
+import numpy as np
+import qpsolvers
+import scipy.sparse as sp
+
+from ..types import Status
+from . import Backend, RawSolution, WarmStart, as_csc
+from .options import options
+
+# QP-capable solvers: cvxpy's QP interfaces, plus conic ones that take QPs through second-
+# order cones. MILP-only or LP-only interfaces (SCIPY, GLPK, CBC...) are not listed, nor
+# ECOS_BB (ECOS plus branch and bound, the same solver on continuous problems).
+CANDIDATES = ("CLARABEL", "DAQP", "ECOS", "HIGHS", "OSQP", "PIQP", "PROXQP", "QPALM", "SCS")
+# cvxpy hands these a dense problem: give them the condensed LQ form. (PROXQP stays on
+# cvxpy's default dense backend: cvxpy 1.9's sparse path passes proxsuite 0.8 an argument
+# its sparse QP rejects.)
+DENSE = {"DAQP", "PROXQP"}
+QUIET = {"HIGHS": {"output_flag": False}}
+
+STATUS = {
+    cp.OPTIMAL: Status.OPTIMAL,
+    cp.OPTIMAL_INACCURATE: Status.INACCURATE,
+    cp.INFEASIBLE: Status.INFEASIBLE,
+    cp.INFEASIBLE_INACCURATE: Status.INFEASIBLE,
+    cp.UNBOUNDED: Status.INFEASIBLE,  # dual infeasible
+    cp.UNBOUNDED_INACCURATE: Status.INFEASIBLE,
+    cp.USER_LIMIT: Status.MAX_ITER,
+}
+
+
+class _Model:
+    """The DPP model of one problem structure: matrices fixed, vectors as Parameters."""
+
+    def __init__(self, problem: qpsolvers.Problem):
+        n = problem.q.shape[0]
+        self.key = (problem.P, problem.G, problem.A, *self.layout(problem))
+        self.x = cp.Variable(n)
+        self.q = cp.Parameter(n)
+        self.rows = tuple(None if v is None else np.flatnonzero(np.isfinite(v))
+                          for v in (problem.h, problem.lb, problem.ub))
+        h_rows, lb_rows, ub_rows = self.rows
+        cons, self.params = [], {}
+        if problem.A is not None:
+            self.params["b"] = cp.Parameter(problem.A.shape[0])
+            cons.append(_mat(problem.A) @ self.x == self.params["b"])
+        if problem.G is not None and h_rows.size:
+            self.params["h"] = cp.Parameter(h_rows.size)
+            cons.append(_mat(problem.G)[h_rows] @ self.x <= self.params["h"])
+        if lb_rows is not None and lb_rows.size:
+            self.params["lb"] = cp.Parameter(lb_rows.size)
+            cons.append(self.x[lb_rows] >= self.params["lb"])
+        if ub_rows is not None and ub_rows.size:
+            self.params["ub"] = cp.Parameter(ub_rows.size)
+            cons.append(self.x[ub_rows] <= self.params["ub"])
+        self.cons = dict(zip(self.params, cons))
+        cost = 0.5 * cp.quad_form(self.x, cp.psd_wrap(_mat(problem.P))) + self.q @ self.x
+        self.prob = cp.Problem(cp.Minimize(cost), cons)
+
+    @staticmethod
+    def layout(problem: qpsolvers.Problem) -> tuple:
+        """Which bounds are finite: part of the model's structure."""
+        return tuple(None if v is None else np.isfinite(v).tobytes()
+                     for v in (problem.h, problem.lb, problem.ub))
+
+    def matches(self, problem: qpsolvers.Problem) -> bool:
+        P, G, A, *layout = self.key
+        return (problem.P is P and problem.G is G and problem.A is A
+                and self.layout(problem) == tuple(layout))
+
+    def set_values(self, problem: qpsolvers.Problem) -> None:
+        h_rows, lb_rows, ub_rows = self.rows
+        self.q.value = problem.q
+        values = {"b": problem.b,
+                  "h": problem.h[h_rows] if h_rows is not None else None,
+                  "lb": problem.lb[lb_rows] if lb_rows is not None else None,
+                  "ub": problem.ub[ub_rows] if ub_rows is not None else None}
+        for name, param in self.params.items():
+            param.value = values[name]
+
+    def duals(self, problem: qpsolvers.Problem) -> tuple:
+        """qpsolvers' (y, z, z_box) from the constraints' dual values."""
+        h_rows, lb_rows, ub_rows = self.rows
+        n = problem.q.shape[0]
+        dual = {k: c.dual_value for k, c in self.cons.items()}
+        if any(v is None for v in dual.values()):
+            return None, None, None
+        y = np.asarray(dual["b"], dtype=float) if "b" in dual else None
+        z = None
+        if problem.G is not None:
+            z = np.zeros(problem.G.shape[0])
+            if "h" in dual:
+                z[h_rows] = dual["h"]
+        z_box = None
+        if problem.lb is not None or problem.ub is not None:
+            z_box = np.zeros(n)
+            if "lb" in dual:
+                z_box[lb_rows] -= dual["lb"]
+            if "ub" in dual:
+                z_box[ub_rows] += dual["ub"]
+        return y, z, z_box
+
+
+def _mat(M):
+    return as_csc(M) if sp.issparse(M) else M
+
+
+class CvxpyBackend(Backend):
+    """``cvxpy/<SOLVER>``: parameters updated, the compiled model reused."""
+
+    warm_starts = True  # cvxpy's warm_start: reuse its cached solver object (OSQP, Clarabel)
+
+    def __init__(self, name, profile, time_limit=None):
+        super().__init__(name, profile, time_limit)
+        self.solver = name.split("/", 1)[1]
+        self.lq_form = "condensed" if self.solver in DENSE else "sparse"
+        self._model: _Model | None = None
+        self._options = {**options(self.solver.lower(), profile, time_limit),
+                         **QUIET.get(self.solver, {})}
+
+    def _update(self, problem: qpsolvers.Problem) -> float:
+        """Make the model current; returns the time spent rebuilding it (0 if reused)."""
+        if self._model is not None and self._model.matches(problem):
+            self._model.set_values(problem)
+            return 0.0
+        t0 = time.perf_counter()
+        self._model = _Model(problem)
+        self._model.set_values(problem)
+        self._model.prob.get_problem_data(self.solver)  # compile once; solves reuse it
+        return time.perf_counter() - t0
+
+    def solve(self, problem: qpsolvers.Problem, warm: WarmStart | None) -> RawSolution:
+        build_time = self._update(problem)
+        model = self._model
+        if warm is not None:
+            model.x.value = warm.x
+        t0 = time.perf_counter()
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # cvxpy warns on inaccurate solutions
+                model.prob.solve(solver=self.solver, warm_start=warm is not None,
+                                 verbose=False, **self._options)
+        except cp.error.SolverError as exc:
+            return RawSolution(Status.ERROR, setup_time=build_time, message=f"SolverError: {exc}")
+        measured = time.perf_counter() - t0
+        stats = model.prob.solver_stats
+        status = STATUS.get(model.prob.status, Status.ERROR)
+        out = RawSolution(status, iterations=stats.num_iters,
+                          setup_time=build_time + (stats.setup_time or 0.0),
+                          solve_time=stats.solve_time if stats.solve_time else measured,
+                          message=str(model.prob.status),
+                          extra={"rebuilt": build_time > 0})
+        if status not in (Status.INFEASIBLE, Status.ERROR) and model.x.value is not None:
+            out.x = np.asarray(model.x.value, dtype=float)
+            out.y, out.z, out.z_box = model.duals(problem)
+        return out
+
+
+def backends() -> dict[str, type[Backend]]:
+    installed = set(cp.installed_solvers())
+    return {f"cvxpy/{s}": CvxpyBackend for s in CANDIDATES if s in installed}

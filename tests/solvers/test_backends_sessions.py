@@ -1,0 +1,147 @@
+"""Sessions: re-solves reuse each backend's setup; warm starts; LQ problems step by step."""
+import numpy as np
+import pytest
+import qpsolvers
+
+from solvers import Status, open_session, solve
+from solvers.lq import LQData, tracking_lq
+from solvers.metrics import kkt_qp
+
+
+def perturbed(problem: qpsolvers.Problem, seed: int, scale: float = 1e-2) -> qpsolvers.Problem:
+    """Same matrix objects, new vectors (what ParametricQP.problem hands over each step):
+    a new cost and looser inequalities, so the problem stays feasible."""
+    rng = np.random.default_rng(seed)
+    return qpsolvers.Problem(problem.P, problem.q + scale * rng.standard_normal(problem.q.shape),
+                             problem.G, problem.h + scale * rng.uniform(size=problem.h.shape),
+                             problem.A, problem.b, problem.lb, problem.ub)
+
+
+@pytest.mark.parametrize("backend", ["osqp", "piqp", "proxqp", "clarabel"])
+def test_native_backends_update_in_place(backend):
+    problem, _ = kkt_qp(30, 10, 4, seed=0)
+    with open_session(backend, "mid") as sess:
+        first = sess.solve(problem)
+        solver = sess._backend._solver
+        second = sess.solve(perturbed(problem, 1))
+        assert (first.extra["update"], second.extra["update"]) == ("setup", "vectors")
+        assert sess._backend._solver is solver
+        scaled = qpsolvers.Problem(problem.P * 2.0, problem.q, problem.G, problem.h,
+                                   problem.A, problem.b, problem.lb, problem.ub)
+        third = sess.solve(scaled)  # new values, same sparsity: no new setup
+        assert third.extra["update"] == "values" and third.success()
+        smaller, _ = kkt_qp(12, 4, 2, seed=1)
+        assert sess.solve(smaller).extra["update"] == "setup"
+        assert all(r.success() for r in (first, second))
+
+
+@pytest.mark.parametrize("backend", ["osqp", "proxqp"])
+def test_warm_start_saves_iterations(backend):
+    problem, _ = kkt_qp(60, 20, 8, seed=2)
+    nearby = perturbed(problem, 3, scale=1e-3)
+    with open_session(backend, "mid") as sess:
+        sess.solve(problem)
+        warm = sess.solve(nearby)  # default: from the previous solution
+        cold = sess.solve(nearby, warm_start=False)
+    assert warm.success() and cold.success()
+    assert warm.iterations < cold.iterations
+    if backend == "osqp":  # cold means cold (ProxQP keeps its preconditioner: +-1 iteration)
+        with open_session(backend, "mid") as fresh:
+            assert fresh.solve(nearby).iterations == cold.iterations
+
+
+def test_explicit_warm_start_from_a_result():
+    problem, _ = kkt_qp(40, 12, 5, seed=4)
+    with open_session("proxqp", "mid") as sess:
+        start = sess.solve(problem)
+        again = sess.solve(problem, warm_start=start)
+    assert again.success() and again.iterations <= start.iterations
+    with pytest.raises(ValueError, match="warm start x has shape"):
+        open_session("osqp").solve(problem, warm_start=np.zeros(3))
+
+
+@pytest.mark.parametrize("backend", ["cvxpy/OSQP", "cvxpy/CLARABEL", "casadi/qpoases"])
+def test_modelling_layers_build_once_per_structure(backend):
+    problem, _ = kkt_qp(20, 8, 4, seed=5)
+    with open_session(backend, "mid") as sess:
+        first = sess.solve(problem)
+        steps = [sess.solve(perturbed(problem, k)) for k in range(3)]
+        new_matrix = qpsolvers.Problem(problem.P.copy(), problem.q, problem.G, problem.h,
+                                       problem.A, problem.b, problem.lb, problem.ub)
+        changed = sess.solve(new_matrix)
+    assert first.extra["rebuilt"] and not any(s.extra["rebuilt"] for s in steps)
+    assert all(s.success() for s in [first, *steps])
+    assert changed.success()
+    # cvxpy compiles its model again for a new matrix object; CasADi only for a new sparsity
+    assert changed.extra["rebuilt"] == backend.startswith("cvxpy")
+
+
+def test_qpsolvers_dense_solver_converts_each_matrix_once():
+    problem, _ = kkt_qp(20, 8, 4, seed=6)  # sparse input, dense solver
+    with open_session("qpsolvers/quadprog", "mid") as sess:
+        sess.solve(problem)
+        dense_P = sess._backend._conv.get("P", problem.P, lambda M: pytest.fail("reconverted"))
+        assert isinstance(dense_P, np.ndarray)
+        assert sess.solve(perturbed(problem, 7)).success()
+
+
+def test_lq_steps_reuse_the_compiled_qp():
+    rng = np.random.default_rng(1)
+    lq = LQData(A=np.eye(3) + 0.1 * rng.standard_normal((3, 3)), B=rng.standard_normal((3, 1)),
+                Q=np.eye(3), R=np.eye(1), x0=np.ones(3), N=10, u_lb=-0.5, u_ub=0.5)
+    qp = lq.compile("sparse")
+    with open_session("osqp", "mid") as sess:
+        results = [sess.solve(qp.problem(x0=rng.standard_normal(3))) for _ in range(4)]
+        assert [r.extra["update"] for r in results] == ["setup"] + ["vectors"] * 3
+        whole = sess.solve(lq)  # an LQData: compiled by the session in the backend's form
+    assert all(r.success() for r in results) and whole.extra["form"] == "sparse"
+    assert whole.extra["U"].shape == (10, 1) and np.all(np.abs(whole.extra["U"]) <= 0.5 + 1e-6)
+
+
+@pytest.mark.parametrize("isolate", [False, True])
+def test_closed_session_reports_an_error(isolate):
+    problem, _ = kkt_qp(5, 2, 1, seed=8)
+    sess = open_session("clarabel", isolate=isolate)
+    sess.close()
+    res = sess.solve(problem)
+    assert res.status is Status.ERROR and "closed" in res.message
+
+
+@pytest.mark.parametrize("backend, isolate", [
+    ("osqp", False), ("piqp", False), ("proxqp", False), ("clarabel", False),
+    ("cvxpy/OSQP", False), ("casadi/osqp", False), ("qpsolvers/quadprog", False),
+    ("osqp", True), ("qpsolvers/quadprog", True),
+])
+def test_matrices_changed_in_place_are_noticed(backend, isolate):
+    rng = np.random.default_rng(2)
+    lq = LQData(A=np.eye(3) + 0.1 * rng.standard_normal((3, 3)), B=rng.standard_normal((3, 1)),
+                Q=np.eye(3), R=np.eye(1), x0=np.ones(3), N=8, u_lb=-0.5, u_ub=0.5)
+    qp = lq.compile("sparse")
+    with open_session(backend, "mid", isolate=isolate) as sess:
+        sess.solve(qp.problem())
+        qp.update_matrices(A=lq.A[0] * 0.9)  # writes into the existing matrix objects
+        moved = sess.solve(qp.problem())
+    assert moved.success(), moved.message
+    fresh = lq.compile("sparse")
+    fresh.update_matrices(A=lq.A[0] * 0.9)
+    np.testing.assert_allclose(moved.x, solve(fresh.problem(), "clarabel", "high").x, atol=1e-4)
+
+
+@pytest.mark.parametrize("backend", ["riccati", "osqp", "qpsolvers/daqp"])
+def test_one_lqdata_per_step_reuses_the_compiled_qp(backend):
+    rng = np.random.default_rng(3)
+    A, B = np.eye(3) + 0.1 * rng.standard_normal((3, 3)), rng.standard_normal((3, 1))
+    steps = [tracking_lq(A, B, np.eye(3), np.eye(1), 2 * np.eye(3), rng.standard_normal(3),
+                         x_ref=rng.standard_normal((11, 3)), N=10) for _ in range(3)]
+    with open_session(backend, "high") as sess:
+        results = [sess.solve(steps[0])]
+        compiled = [hit[1] for hit in sess._compiled.values()]
+        results += [sess.solve(lq) for lq in steps[1:]]  # new x0, references, constants
+        assert [hit[1] for hit in sess._compiled.values()] == compiled  # not recompiled
+    for lq, res in zip(steps, results):
+        assert res.success()
+        X, U = res.extra["X"], res.extra["U"]
+        np.testing.assert_allclose(X[0], lq.x0)
+        assert res.objective == pytest.approx(lq.cost(X, U), rel=1e-9, abs=1e-9)
+    if backend == "osqp":
+        assert [r.extra["update"] for r in results] == ["setup", "vectors", "vectors"]

@@ -1,0 +1,77 @@
+"""Accuracy metrics: qpsolvers' residual definitions, cost error and the success rule."""
+import numpy as np
+import pytest
+import qpsolvers
+import scipy.sparse as sp
+
+from solvers import QPResult, Status
+from solvers.metrics import fill_accuracy, kkt_qp
+
+
+def small_qp() -> qpsolvers.Problem:
+    """min 1/2|x|^2  s.t.  x0 <= 0.5,  x1 = 1,  -1 <= x <= 2: solution (0, 1) by hand."""
+    return qpsolvers.Problem(np.eye(2), np.zeros(2), np.array([[1.0, 0.0]]), np.array([0.5]),
+                             np.array([[0.0, 1.0]]), np.array([1.0]), -np.ones(2), 2 * np.ones(2))
+
+
+def result(x, y=None, z=None, z_box=None, status=Status.OPTIMAL, settings="mid") -> QPResult:
+    return QPResult("test", status, status is Status.OPTIMAL, x=np.asarray(x, float),
+                    y=None if y is None else np.asarray(y, float),
+                    z=None if z is None else np.asarray(z, float),
+                    z_box=None if z_box is None else np.asarray(z_box, float), settings=settings)
+
+
+def test_residuals_match_hand_computation():
+    problem = small_qp()
+    # exact solution: x = (0, 1); stationarity x + A'y = 0 gives y = -1, inactive z = z_box = 0
+    exact = fill_accuracy(result([0, 1], [-1], [0], [0, 0]), problem)
+    assert exact.primal_residual == 0 and exact.dual_residual == 0 and exact.duality_gap == 0
+    assert exact.objective == pytest.approx(0.5)
+    # x = (0.7, 0.9): violates x0 <= 0.5 by 0.2 and x1 = 1 by 0.1
+    off = fill_accuracy(result([0.7, 0.9], [-1], [0], [0, 0]), problem)
+    assert off.primal_residual == pytest.approx(0.2)
+    assert off.dual_residual == pytest.approx(0.7)  # |x + A'y|_inf = |(0.7, -0.1)|_inf
+    # gap |x'x + b'y| = |1.3 - 1|
+    assert off.duality_gap == pytest.approx(0.3)
+
+
+def test_known_solution_of_kkt_qp_has_zero_residuals():
+    problem, known = kkt_qp(15, 6, 3, seed=4)
+    assert np.isinf(problem.h).any(), "the generator must exercise an infinite h"
+    res = fill_accuracy(result(known.x, known.y, known.z, known.z_box), problem, known.obj)
+    assert res.primal_residual < 1e-12
+    assert res.dual_residual < 1e-12
+    assert res.duality_gap < 1e-9  # finite although h holds inf: vacuous rows are skipped
+    assert res.cost_error < 1e-14 and res.success("high")
+
+
+def test_success_needs_duals_or_a_reference():
+    problem = small_qp()
+    no_duals = fill_accuracy(result([0, 1]), problem)
+    assert np.isnan(no_duals.dual_residual) and np.isnan(no_duals.duality_gap)
+    assert not no_duals.success()  # nothing certifies optimality
+    feasible_but_wrong = fill_accuracy(result([-0.5, 1]), problem, reference=0.5)
+    assert feasible_but_wrong.primal_residual == 0 and not feasible_but_wrong.success()
+    certified = fill_accuracy(result([0, 1]), problem, reference=0.5)
+    assert certified.success()
+
+
+def test_success_rejects_non_optimal_status_and_tolerance_misses():
+    problem = small_qp()
+    assert not fill_accuracy(result([0, 1], [-1], [0], [0, 0], Status.INACCURATE), problem).success()
+    slightly_off = fill_accuracy(result([0, 1 + 1e-5], [-1], [0], [0, 0]), problem)
+    assert slightly_off.success("low") and not slightly_off.success("mid")
+    nan_x = fill_accuracy(result([np.nan, 1], [-1], [0], [0, 0]), problem)
+    assert np.isnan(nan_x.primal_residual) and not nan_x.success()
+
+
+def test_cost_error_is_relative_above_one_absolute_below():
+    problem = qpsolvers.Problem(sp.identity(1, format="csc"), np.array([-10.0]))
+    res = fill_accuracy(result([10.0]), problem, reference=QPResult("ref", Status.OPTIMAL, True,
+                                                                   objective=-40.0))
+    assert res.objective == pytest.approx(-50.0)
+    assert res.cost_error == pytest.approx(10 / 40)
+    tiny = fill_accuracy(result([0.0]), qpsolvers.Problem(np.eye(1), np.zeros(1)), reference=0.5)
+    assert tiny.cost_error == pytest.approx(0.5)  # divided by max(1, |f_ref|) = 1
+    shifted = fill_accuracy(result([0.0]), qpsolvers.Problem(np.eye(1), np.zeros(1)), offset=2.0)
+    assert shifted.objective == 2.0
