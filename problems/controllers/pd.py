@@ -51,7 +51,9 @@ class PDController(Controller):
         pv = [(s.positions(xr)[1], s.velocities(xr)[1]) for xr in self._X]
         self._pos = np.array([p for p, _ in pv])
         self._vel = np.array([v for _, v in pv])
-        self._acc = np.gradient(self._vel, inst.dt, axis=0)
+        # the acceleration feed-forward: a plan's thrust vectors already carry it (its
+        # F_ff is the planned force), the hover trim's do not
+        self._acc = np.gradient(self._vel, inst.dt, axis=0) if plan is None else np.zeros_like(self._vel)
         if plan is None:  # hover-trim feed-forward
             dirs = s.thrust_directions(inst.trim.x)
             self._ff = np.tile((inst.trim.u[0::4, None] * dirs)[None], (len(X), 1, 1))

@@ -1,0 +1,48 @@
+"""Planner mode (thesis chapter 7): an optimal controller plans a dynamically feasible
+trajectory offline, and the PD controller tracks it on the plant.
+
+``pd_planner`` is :class:`problems.controllers.pd.PDController` whose reference is
+replaced (``set_plan``) by the offline ILQR plan of the scenario
+(:func:`problems.controllers.ilqr.plan_scenario`, same options and backend as ``ilqr``):
+the PD tracks the planned quad positions and velocities, with the planned thrust vectors
+as feed-forward. Planning time is ``setup_time``; the planning solves are reported at
+step 0 as for ``ilqr``. PD options (``wn``, ``zeta``, ``wn_att``, ``zeta_att``) pass on
+to the PD; the rest are ILQR options.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from problems.controllers.base import ControlOutput
+from problems.controllers.ilqr import ILQR_OPTIONS, _check_backend, plan_scenario
+from problems.controllers.pd import PDController
+
+PD_OPTIONS = ("wn", "zeta", "wn_att", "zeta_att")
+
+
+class PDPlannerController(PDController):
+    name = "pd_planner"
+    description = "cascaded PD tracking an offline ILQR plan (thesis chapter 7's planner mode)"
+    uses_backend = True
+    default_backend = "riccati"
+
+    def setup(self) -> None:
+        unknown = set(self.options) - set(PD_OPTIONS) - set(ILQR_OPTIONS)
+        if unknown:
+            raise ValueError(f"unknown pd_planner option(s) {sorted(unknown)}; "
+                             f"choose from {sorted(PD_OPTIONS + ILQR_OPTIONS)}")
+        _check_backend(self.backend)
+        super().setup()
+        ilqr_opts = {k: v for k, v in self.options.items() if k in ILQR_OPTIONS}
+        self.plan = plan_scenario(self.inst, self.backend, self.settings, **ilqr_opts)
+        X, U = self.plan.X, self.plan.U
+        # the PD wants one input per state sample: hold the last planned input at x_N
+        self.set_plan((X, np.concatenate([U, U[-1:]])))
+
+    def control(self, k: int, x: np.ndarray) -> ControlOutput:
+        out = super().control(k, x)
+        if k == 0:
+            p = self.plan
+            out.results = p.results
+            out.info = {"ilqr": p.summary(), "stop_reason": p.stop_reason, "plan_time": p.time}
+        return out
