@@ -50,18 +50,11 @@ from problems import game as G
 from problems.controllers.base import ControlOutput, Controller
 from problems.discrete import DiscreteModel
 from problems.scenarios import ch6
+from solvers import open_session
 from solvers.types import QPResult, Status
 
 RECURSION = "game/recursion"
 _USABLE = (Status.OPTIMAL, Status.INACCURATE)
-
-
-def _open_session(backend: str, settings: str, **kw):
-    try:
-        from solvers import open_session
-    except ImportError:  # a stale editable install can leave "solvers" a namespace package
-        from solvers.registry import open_session
-    return open_session(backend, settings, **kw)
 
 
 def _jacobians_chunked(model: DiscreteModel, X: np.ndarray, U: np.ndarray, chunk: int = 100):
@@ -160,9 +153,9 @@ class GameController(Controller):
         self._team_qp = None
         if self.backend is not None:
             kw = dict(time_limit=time_limit, isolate=isolate)
-            self.session = _open_session(self.backend, self.settings, **kw)
+            self.session = open_session(self.backend, self.settings, **kw)
             if self.follower == "best_response":
-                self.follower_session = _open_session(self.backend, self.settings, **kw)
+                self.follower_session = open_session(self.backend, self.settings, **kw)
             if getattr(self.session, "accepts", "qp") != "lq":
                 form = getattr(self.session, "lq_form", "sparse")
                 # compiled once (timed setup); time-varying models keep every block's pattern

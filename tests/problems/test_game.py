@@ -36,10 +36,7 @@ from solvers.lq import solve_riccati
 from solvers.metrics import fill_accuracy
 from solvers.types import QPResult, Status, get_profile
 
-try:
-    from solvers import available_backends, solve
-except ImportError:  # a stale editable install makes "solvers" a namespace package (plain pytest)
-    from solvers.registry import available_backends, solve
+from solvers import available_backends, solve
 
 BACKENDS = available_backends()
 # measured on the 10-stage follower QP: 37-51 s per solve (and on the team QP it claims
