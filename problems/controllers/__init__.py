@@ -13,6 +13,14 @@ from problems.controllers.base import ControlOutput, Controller
 _ENTRIES = {
     "pd": "problems.controllers.pd:PDController",
     "lqr": "problems.controllers.lqr:LQRController",
+    "game": "problems.controllers.game:GameController",
+    "nmpc": "problems.controllers.nmpc:NMPCController",
+    "nmpc_rti": "problems.controllers.nmpc:NMPCRTIController",
+    "lmpc": "problems.controllers.lmpc:LMPCController",
+    "ltv_mpc": "problems.controllers.lmpc:LTVMPCController",
+    "ilqr": "problems.controllers.ilqr:ILQRController",
+    "ilqr_rh": "problems.controllers.ilqr:ILQRRHController",
+    "pd_planner": "problems.controllers.planner:PDPlannerController",
 }
 
 CONTROLLERS: dict[str, type[Controller]] = {}

@@ -9,8 +9,10 @@ Readings of the thesis written down here (docs/thesis_scenarios.md has the extra
   entries for 8 inputs, alternating 0.01 and 0.1) we read thrust 0.01, torques 0.1.
 - Table 4.4's weights for two quads are not printed (section 4.6's text is missing from
   the thesis): it uses chapter 5's two-quad weights.
-- A scenario starts at rest in the hover trim at its reference's first point unless it
-  names another payload start (chapter 5: (0, 0, 0) and (-1, 1.5, 0)).
+- A scenario starts on its reference (the first full-state sample, with the reference's
+  velocity: the thesis' chapter-4 paths start moving at t = 0 and it describes no
+  start-up transient) unless it names a payload start, where it starts at rest in the
+  hover formation (chapter 5: (0, 0, 0) and (-1, 1.5, 0)).
 """
 from __future__ import annotations
 
@@ -137,10 +139,12 @@ class ScenarioInstance:
 
     @cached_property
     def x0(self) -> np.ndarray:
-        """Initial state: at rest in the hover formation at the scenario's payload start."""
+        """Initial state: on the reference (its first full-state sample, moving with it), or
+        at rest in the hover formation at the scenario's payload start if it names one."""
+        if self.scenario.start is None:
+            return self.state_ref[0][0].copy()
         x = self.trim.x.copy()
-        start = self.reference.pos[0] if self.scenario.start is None else np.asarray(self.scenario.start, float)
-        x[0:6:2] = start
+        x[0:6:2] = np.asarray(self.scenario.start, float)
         return x
 
     @cached_property
@@ -182,3 +186,5 @@ def get_scenario(name: str) -> Scenario:
 
 # the scenario sets register themselves on import: one module per thesis chapter
 from problems.scenarios import ch4  # noqa: E402,F401
+from problems.scenarios import ch5  # noqa: E402,F401
+from problems.scenarios import ch6  # noqa: E402,F401

@@ -1,0 +1,139 @@
+"""Chapter 5's scenarios: constrained LMPC against saturated LQR (section 5.4.1) and the
+disturbed LMPC/NMPC runs of Table 5.2, plus a three-quad LMPC run beyond the thesis.
+
+Line numbers (Lnnn) refer to shared/thesis/000_c8bdb83aa30415df.txt; docs/thesis_scenarios.md
+(section 2) has the extraction. Readings, written down where they are used:
+
+System and operating point (L1150): alpha1 = alpha2 = 90 deg, beta1 = 45, beta2 = -45 deg
+in the "single" convention of eq. 3.2 (both quads above the payload, on either side in x):
+system "two-single" with cable_angles_deg=((90, 45), (90, -45)). The trim is computed (each
+quad tilts 9.46 deg towards the payload), not "Euler angles zero".
+
+Weights (L1154-1156): Q = Qf as printed, completed with ones (21 entries for 26 states);
+R read as thrust 0.01, torques 0.1 per quad (14 entries for 8 inputs; see the package
+docstring). The LMPC penalises the deviation from the trim input, not the absolute u.
+
+Horizons (L1150): the thesis predicts 900 steps with a 120-step control horizon
+(``THESIS_HORIZON``, ``THESIS_CONTROL_HORIZON``; pass ``N=900, Nc=120`` to the controller).
+The scenarios default to N = 50 (1 s), the horizon the suite's closed-loop timings use.
+
+Duration: 30 s everywhere ("the tracking time is up to 30s", L1150; the eight's chapter-5
+duration is not printed, and the disturbance of Table 5.2 starts at 20 s).
+
+Rotor limits: 700 rad/s on all eight rotors (L1158), i.e. 0 <= f_i <= 2.73 N per rotor
+(``problems.actuators``); the plant saturates every controller at the rotors, the LMPC
+also constrains them. "LQR with saturated inputs" is the existing "lqr" controller on the
+saturating plant.
+
+State constraints, section 5.4.1 (L1160, L1183, L1219):
+- "x_k <= -0.5" (spiral) and "x_k <= -0.4" (eight) cannot be read literally: the spiral
+  reference starts at x = 1 and the plant at x = 0, the eight at x = 0, so both would start
+  infeasible and the payload could never "closely track the desired spiral path" (L1162).
+  We read a sign typo: a wall **x >= -0.5** (spiral) and **x >= -0.4** (eight), which the
+  reference crosses (spiral x = cos in [-1, 1]; eight x = sin in [-1, 1]): the LMPC must
+  flatten the far side of every turn against the wall, "the x direction constraint is
+  clearly observed" (L1219), while the saturated LQR, which knows no state constraint,
+  follows the reference through it. (The other way to make it feasible, an offset to
+  x <= 0.5, would keep the payload away from the reference's printed start (1, 0, 0).)
+- "88 deg <= alpha1 = alpha2 <= 92 deg, 40 deg <= beta1 = beta2 <= 50 deg" (L1160) with
+  beta2 = -45 deg at the operating point (L1150): read as the same bounds on each angle
+  about its own operating value, +-2 deg on alpha and +-5 deg on beta: alpha1, alpha2 in
+  [88, 92], beta1 in [40, 50] and **beta2 in [-50, -40]** (the mirror image; beta2 in
+  [40, 50] would exclude the operating point by 85 deg). "alpha1 = alpha2" is a shorthand
+  for "both", not an equality constraint.
+- the eight (L1219) prints only the payload bounds ("including x <= -0.4 and
+  -1.0 <= y <= 1.0"): those two are used; with the unit-amplitude eight y = sin(2wt) the y
+  bounds are touched at the lobe tips.
+
+Table 5.2 (L1231-1295), both trajectories:
+- start (-1, 1.5, 0) (L1237), at rest in the trim formation;
+- reference: the same spiral (start (1, 0, 0)) and eight (start (0, 0, 0)) as in 5.4.1.
+  L1233/L1237 contradict each other on the reference start ("start away from (0, 0, 0)"
+  vs "moves closer to the desired starting point (0, 0, 0)"); the printed box
+  -1 <= x <= 1, -1.4 <= y <= 1.7 encloses exactly the unit-radius spiral centred at the
+  origin, so the 5.4.1 spiral is kept;
+- constraints as printed (L1235): -1 <= x <= 1, -1.4 <= y <= 1.7, 70 <= alpha1, alpha2 <= 100,
+  20 <= beta1 <= 70, -70 <= beta2 <= -20, |phi|, |theta|, |psi| <= 20 deg for both quads;
+- the disturbance "added to the system thrust 1.5 ... from time 20s" (L1233): read as
+  **+1.5 N added to the thrust Fz of each quad** (``Disturbance("thrust", 1.5, start=20,
+  quad=None)``) from t = 20 s to the end. Why: the text says *added* (additive, not a
+  factor), *the system thrust* (the thrust input of the system, both quads, not one), no
+  unit but the thrust is in N, and the size is plausible: 25 % of the 5.97 N per-quad trim
+  thrust, a step the controllers must reject with the 10.9 N a quad can give. It is applied
+  after the rotor saturation (an external force along each body z axis), so it is a true
+  model mismatch the LMPC does not know. A multiplicative reading (x1.5, +3 N per quad at
+  trim) would need a new Disturbance kind.
+- ``thesis`` holds Table 5.2's RMSE for "nmpc" and "lmpc" (x, y, z in m). The thesis does
+  not state its RMSE window; its values (mm) cannot include the ~1.8 m approach from the
+  start point, so compare the converged part too (see docs/thesis_scenarios.md section 6).
+
+Section 5.4.1's LMPC-vs-LQR RMSE (Table 5.1) is missing from the thesis (cited L1921 with
+"0.0012 (m) using LMPC"): those scenarios carry no thesis values.
+"""
+from problems.scenarios import Disturbance, Scenario, register
+from problems.scenarios.ch4 import Q_TWO, R_TWO
+
+THESIS_HORIZON = 900  # L1150: "prediction horizon is selected as 900 steps"
+THESIS_CONTROL_HORIZON = 120  # L1150: "and the control horizon as 120 steps"
+
+CABLES = ((90.0, 45.0), (90.0, -45.0))  # L1150, "single" convention
+ANGLES_541 = {"alpha1": (88.0, 92.0), "alpha2": (88.0, 92.0),
+              "beta1": (40.0, 50.0), "beta2": (-50.0, -40.0)}  # L1160, our reading of beta2
+BOUNDS_T52 = {
+    "xP": (-1.0, 1.0), "yP": (-1.4, 1.7),
+    "alpha1": (70.0, 100.0), "alpha2": (70.0, 100.0),
+    "beta1": (20.0, 70.0), "beta2": (-70.0, -20.0),
+    **{f"{a}{k}": (-20.0, 20.0) for k in (1, 2) for a in ("phi", "theta", "psi")},
+}  # L1235
+SPIRAL_PERIOD_541 = 15.0  # s: the +-2 deg alpha band allows at most g tan(2 deg) = 0.34 m/s^2 in y
+THRUST_DISTURBANCE = Disturbance("thrust", 1.5, start=20.0, quad=None)  # L1233, our reading
+
+_COMMON = dict(system="two-single", cable_angles_deg=CABLES, duration=30.0, Q=Q_TWO, R=R_TWO,
+               horizon=50)
+
+register(Scenario(
+    name="t5.1-spiral",
+    description="Section 5.4.1: two quads on the spiral from (0,0,0), wall x >= -0.5, "
+                "cable angles +-2/+-5 deg, rotor limits; LMPC vs saturated LQR",
+    reference="spiral", reference_params={"period": SPIRAL_PERIOD_541}, start=(0.0, 0.0, 0.0),
+    state_bounds={"xP": (-0.5, None), **ANGLES_541},
+    controllers=("lmpc", "lqr"), table="5.1", **_COMMON,
+))
+register(Scenario(
+    name="t5.1-eight",
+    description="Section 5.4.1: two quads on the eight from (0,0,0), wall x >= -0.4, "
+                "-1 <= y <= 1, rotor limits; LMPC vs saturated LQR",
+    reference="eight", start=(0.0, 0.0, 0.0),
+    state_bounds={"xP": (-0.4, None), "yP": (-1.0, 1.0)},
+    controllers=("lmpc", "lqr"), table="5.1", **_COMMON,
+))
+register(Scenario(
+    name="t5.2-spiral",
+    description="Table 5.2: two quads on the spiral from (-1,1.5,0), box and angle constraints, "
+                "+1.5 N thrust disturbance on each quad from 20 s; NMPC vs LMPC",
+    reference="spiral", start=(-1.0, 1.5, 0.0), state_bounds=BOUNDS_T52,
+    disturbances=(THRUST_DISTURBANCE,), controllers=("nmpc", "lmpc"), table="5.2",
+    thesis={"nmpc": (0.0052, 0.0032, 0.00152), "lmpc": (0.0054, 0.0042, 0.00331)},
+    **_COMMON,
+))
+register(Scenario(
+    name="t5.2-eight",
+    description="Table 5.2: two quads on the eight from (-1,1.5,0), box and angle constraints, "
+                "+1.5 N thrust disturbance on each quad from 20 s; NMPC vs LMPC",
+    reference="eight", start=(-1.0, 1.5, 0.0), state_bounds=BOUNDS_T52,
+    disturbances=(THRUST_DISTURBANCE,), controllers=("nmpc", "lmpc"), table="5.2",
+    thesis={"nmpc": (0.00125, 0.00172, 0.00241), "lmpc": (0.0024, 0.0073, 0.0027)},
+    **_COMMON,
+))
+# beyond the thesis: three quads (azel convention, cables at 45 deg elevation, 120 deg apart),
+# the spiral with section 5.4.1's wall; weights extended per quad as for two
+register(Scenario(
+    name="x5-three-spiral",
+    description="Beyond the thesis: three quads on the spiral from (0,0,0), wall x >= -0.5, "
+                "attitudes within +-20 deg, rotor limits; LMPC vs saturated LQR",
+    system="three", reference="spiral", duration=30.0, start=(0.0, 0.0, 0.0),
+    Q=(100, 1, 100, 1, 100, 1) + (1,) * 30, R=(0.01, 0.1, 0.1, 0.1) * 3,
+    state_bounds={"xP": (-0.5, None),
+                  **{f"{a}{k}": (-20.0, 20.0) for k in (1, 2, 3) for a in ("phi", "theta")}},
+    controllers=("lmpc", "lqr"), table="", horizon=50,
+))

@@ -1,0 +1,206 @@
+"""The LMPC controllers ("lmpc", "ltv_mpc"): the unconstrained case equals the Riccati
+solution, every QP backend agrees on the constrained first input, limits hold in closed
+loop, failed solves fall back without ending the loop."""
+import numpy as np
+import pytest
+
+import solvers
+from bench.metrics import run_metrics
+from bench.sim import simulate
+from problems.controllers import make_controller
+from problems.scenarios import Scenario, get_scenario
+from problems.scenarios.ch4 import Q_TWO, R_TWO
+from problems.scenarios.ch5 import CABLES
+from solvers.backends import RawSolution
+from solvers.backends.osqp_native import OsqpBackend
+from solvers.types import Status
+
+pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
+
+
+def near_hover(offset=0.02, **kw):
+    """Two quads in chapter 5's formation holding the origin from a small offset: nothing
+    comes near the rotor limits or the (wide) state bounds."""
+    base = dict(name="test-lmpc-hover", description="hover", system="two-single", reference="hover",
+                duration=1.0, Q=Q_TWO, R=R_TWO, cable_angles_deg=CABLES,
+                start=(offset, -offset, offset / 2), state_bounds={"xP": (-5.0, 5.0)}, horizon=30)
+    base.update(kw)
+    return Scenario(**base).build()
+
+
+def test_inactive_constraints_lmpc_equals_riccati_solution():
+    inst = near_hover()
+    ctl = make_controller("lmpc", inst, backend="clarabel", settings="high")
+    x, steps = inst.x0, 0
+    stepper = inst.system.stepper(4)
+    for k in range(15):
+        out = ctl(k, x)
+        assert out.info["n_active"] == 0 and out.info["fallback"] == ""
+        _, U_ric = ctl.ocp.solve_riccati(k, x)
+        np.testing.assert_allclose(out.u, U_ric[0], atol=1e-6, err_msg=f"step {k}")
+        X_plan, U_plan = ctl._plan
+        np.testing.assert_allclose(U_plan, U_ric, atol=1e-5)
+        x = np.asarray(stepper(x, out.u, np.zeros(inst.system.nw), inst.dt)).ravel()
+        steps += 1
+    assert steps == 15
+    if "riccati" in solvers.available_backends():  # the structure-exploiting backend itself
+        ric = make_controller("lmpc", inst, backend="riccati", input_limits=False, state_bounds=False)
+        out = ric(0, inst.x0)
+        assert out.info["fallback"] == ""
+        np.testing.assert_allclose(out.u, ctl.ocp.solve_riccati(0, inst.x0)[1][0], atol=1e-8)
+
+
+@pytest.fixture(scope="module")
+def saturated_start():
+    """Section 5.4.1's spiral from (0, 0, 0), 1 m from the reference: the rotor limits are
+    active in the first input. N = 20 so that dense backends get a small condensed QP."""
+    inst = get_scenario("t5.1-spiral").build()
+    ref = make_controller("lmpc", inst, backend="clarabel", settings="high", N=20, state_bounds=False)
+    out = ref(0, inst.x0)
+    assert out.info["n_active_u0"] > 0, "the rotor limits must be active in the first input"
+    return inst, out.u
+
+
+QP_BACKENDS = [b for b in solvers.available_backends() if b != "riccati"]
+
+
+@pytest.mark.parametrize("backend", QP_BACKENDS)
+def test_every_backend_agrees_on_the_first_input(saturated_start, backend):
+    inst, u_ref = saturated_start
+    ctl = make_controller("lmpc", inst, backend=backend, settings="mid", N=20, state_bounds=False,
+                          time_limit=5.0, isolate=True)
+    try:
+        out = ctl(0, inst.x0)
+    finally:
+        ctl.close()
+    res = out.result
+    if res.status is not Status.OPTIMAL:  # honest failures (time limit, inaccurate) are not answers
+        assert out.info["fallback"] or res.status is Status.INACCURATE
+        pytest.skip(f"{backend}: {res.status} ({res.message[:80]})")
+    err = float(np.max(np.abs(out.u - u_ref)))
+    # a solve that meets the mid profile (1e-6) must reproduce the input closely; one that
+    # only claims optimality (residuals above the profile) within 1e-3 N (N m)
+    assert err <= (1e-5 if res.success("mid") else 1e-3), f"{backend}: |du0| = {err:.2e}"
+
+
+def test_closed_loop_limits_hold_and_state_bounds_break_only_by_slack():
+    """Section 5.4.1's spiral, 80 steps: the rotors are saturated at the plant and the plan
+    respects them; the plan's states leave the bounds only by the slack it pays; the plant
+    leaves them by no more than the recorded slack plus the one-step prediction error."""
+    inst = get_scenario("t5.1-spiral").build()
+    ctl = make_controller("lmpc", inst, backend="piqp", settings="mid", N=30)
+    trace = simulate(inst, ctl, n_steps=80)
+    assert trace.status == "completed"
+    m = run_metrics(inst, trace)
+    assert m["n_failures"] == 0
+    assert m["max_input_violation"] < 1e-9  # the plant never gets more than the rotors give
+    assert m["max_input_violation_cmd"] < 1e-5  # the LMPC itself asks for no more
+    assert max(i["n_active_input"] for i in ctl.log) > 0  # the limits were really in play
+    assert max(i["n_active_state"] for i in ctl.log) > 0
+    ocp = ctl.ocp
+    for info in ctl.log:  # the plan pays for every excursion with slack
+        assert info["plan_violation"] <= info["max_slack"] + 1e-5
+    pred_err = 0.0
+    slack = np.array([i["max_slack"] for i in ctl.log])
+    plant = inst.state_violation(trace.x[1:])
+    A, B = ocp.A, ocp.B
+    for k in range(len(slack)):
+        dx, du = trace.x[k] - ocp.x_trim, trace.u_applied[k] - ocp.u_trim
+        pred = ocp.x_trim + A @ dx + B @ du
+        pred_err = max(pred_err, float(np.max(np.abs(pred - trace.x[k + 1])[ocp.bounded])))
+    assert pred_err < 5e-3
+    assert plant.max() <= slack.max() + pred_err + 1e-6
+
+
+def test_failed_solves_fall_back_and_are_recorded():
+    class Flaky(OsqpBackend):
+        """OSQP that fails on calls 1, 4, 5 (0-based): before any plan, then twice in a row."""
+
+        def __init__(self, *a, **kw):
+            super().__init__(*a, **kw)
+            self.calls = -1
+
+        def solve(self, problem, warm):
+            self.calls += 1
+            if self.calls in (0, 4, 5):
+                return RawSolution(Status.ERROR, message="injected failure")
+            return super().solve(problem, warm)
+
+    solvers.register("test/flaky-osqp", Flaky, replace=True)
+    try:
+        inst = get_scenario("t5.1-eight").build()
+        ctl = make_controller("lmpc", inst, backend="test/flaky-osqp", N=20)
+        trace = simulate(inst, ctl, n_steps=8)
+    finally:
+        solvers.unregister("test/flaky-osqp")
+    assert trace.status == "completed" and ctl.n_failures == 3
+    log = ctl.log
+    assert [i["fallback"] for i in log] == ["trim", "", "", "", "plan", "plan", "", ""]
+    np.testing.assert_allclose(trace.u_cmd[0], inst.trim.u)
+    # step 3's plan supplies steps 4 and 5: its second and third inputs
+    assert "injected failure" in log[4]["message"] and log[4]["status"] == "error"
+    assert trace.solve_status[4] == "error" and run_metrics(inst, trace)["n_failures"] == 3
+
+
+def test_fallback_uses_the_shifted_plan():
+    inst = get_scenario("t5.1-eight").build()
+    ctl = make_controller("lmpc", inst, backend="osqp", N=20)
+    out0 = ctl(0, inst.x0)
+    X, U = ctl._plan
+    ctl.session.close()  # every later solve now fails (closed session)
+    out1, out2 = ctl(1, inst.x0), ctl(2, inst.x0)
+    assert out1.info["fallback"] == out2.info["fallback"] == "plan"
+    np.testing.assert_allclose(out1.u, U[1])
+    np.testing.assert_allclose(out2.u, U[2])
+    assert out0.info["fallback"] == "" and ctl.n_failures == 2
+
+
+def test_move_blocking_and_condensed_form_in_the_controller():
+    inst = get_scenario("t5.2-eight").build()
+    ctl = make_controller("lmpc", inst, backend="qpsolvers/daqp", N=20, Nc=4)
+    assert ctl.form == "condensed"  # the dense solver gets the condensed QP
+    out = ctl(0, inst.x0)
+    assert out.info["fallback"] == ""
+    U = ctl._plan[1]
+    np.testing.assert_allclose(U[3:], np.broadcast_to(U[3], U[3:].shape), atol=1e-12)
+    sparse = make_controller("lmpc", inst, backend="clarabel", settings="high", N=20, Nc=4)
+    np.testing.assert_allclose(sparse(0, inst.x0).u, out.u, atol=1e-5)
+
+
+def test_warm_start_cuts_osqp_iterations():
+    inst = get_scenario("t5.1-eight").build()
+    its = {}
+    for mode in ("auto", "none"):
+        ctl = make_controller("lmpc", inst, backend="osqp", N=30, warm_start=mode)
+        trace = simulate(inst, ctl, n_steps=25)
+        its[mode] = np.median(trace.solves["iterations"][5:])
+    assert its["auto"] < its["none"]
+
+
+def test_ltv_mpc_along_a_hover_reference_matches_lmpc():
+    """Along a "hover"-mode reference every linearisation point is the trim moved along
+    the path, so the time-varying model (RK4 Jacobians, affine terms) must reproduce the
+    time-invariant one (exact ZOH) up to the RK4 error: the two closed loops coincide."""
+    inst = get_scenario("t5.1-eight").build()
+    traces = {}
+    for name in ("ltv_mpc", "lmpc"):
+        ctl = make_controller(name, inst, backend="osqp", N=40)
+        traces[name] = simulate(inst, ctl, n_steps=40)
+        m = run_metrics(inst, traces[name])
+        assert traces[name].status == "completed" and m["n_failures"] == 0
+        assert m["max_input_violation_cmd"] < 1e-3
+    A, B, c = ctl.ocp.linearization(0)
+    assert np.abs(c).max() < 1e-12  # (lmpc: no affine term)
+    ltv = make_controller("ltv_mpc", inst, backend="osqp", N=40).ocp
+    A, B, c = ltv.linearization(10)
+    assert np.abs(A[0] - ctl.ocp.A).max() < 1e-4 and np.abs(B[0] - ctl.ocp.B).max() < 1e-4
+    assert np.abs(c).max() < 1e-6  # the hover trim moved along the path is an equilibrium
+    np.testing.assert_allclose(traces["ltv_mpc"].x, traces["lmpc"].x, atol=1e-3)
+
+
+def test_unknown_option_is_refused():
+    inst = get_scenario("t5.1-eight").build()
+    with pytest.raises(ValueError, match="unknown options"):
+        make_controller("lmpc", inst, horizon_length=10)
+    with pytest.raises(ValueError, match="warm_start"):
+        make_controller("lmpc", inst, warm_start="sometimes")

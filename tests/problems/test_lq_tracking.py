@@ -1,0 +1,181 @@
+"""The LQ tracking problem of the linearised plant (problems.lq_tracking): its QP forms
+agree with each other, with the Riccati solution, and with an independent cvxpy model."""
+
+import cvxpy as cp
+import numpy as np
+import pytest
+
+import solvers
+from problems.lq_tracking import LQTracking
+from problems.scenarios import get_scenario
+from solvers.types import Status
+
+pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
+
+
+def _solve(prob, backend="clarabel"):
+    """A high-accuracy solve (the comparisons below are at 1e-6 and tighter)."""
+    res = solvers.solve(prob, backend, "high")
+    assert res.status is Status.OPTIMAL, f"{backend}: {res.status} {res.message}"
+    return res
+
+
+@pytest.fixture(scope="module")
+def spiral():
+    return get_scenario("t5.1-spiral").build()
+
+
+@pytest.fixture(scope="module")
+def disturbed():
+    return get_scenario("t5.2-spiral").build()
+
+
+def _offset_state(inst, k, rng, scale=0.05):
+    """A state near the reference at step k (positions and angles perturbed)."""
+    x = inst.ref_window(k, 1)[0][0].copy()
+    return x + scale * rng.standard_normal(inst.system.nx) * np.tile([1.0, 0.2], inst.system.nx // 2)
+
+
+@pytest.mark.parametrize("time_varying", [False, True])
+def test_unconstrained_forms_equal_riccati(spiral, time_varying):
+    ocp = LQTracking(spiral, 30, input_limits=False, state_bounds=False, time_varying=time_varying)
+    rng = np.random.default_rng(0)
+    for k in (0, 37):
+        x = _offset_state(spiral, k, rng)
+        Xr, Ur = ocp.solve_riccati(k, x)
+        for form in ("sparse", "condensed"):
+            sol = _solve(ocp.problem(k, x, form))
+            X, U = ocp.unpack(sol.x, form)
+            np.testing.assert_allclose(U, Ur, atol=1e-6, err_msg=f"{form} k={k}")
+            np.testing.assert_allclose(X, Xr, atol=1e-6, err_msg=f"{form} k={k}")
+        np.testing.assert_allclose(X[0], x, atol=1e-12)
+
+
+def test_time_invariant_problem_keeps_matrix_objects_time_varying_hands_new_ones(spiral):
+    lti = LQTracking(spiral, 15)
+    p0, p1 = lti.problem(0, spiral.x0), lti.problem(5, spiral.x0)
+    assert p0.P is p1.P and p0.A is p1.A and p0.G is p1.G
+    assert not np.array_equal(p0.q, p1.q)
+    ltv = LQTracking(spiral, 15, time_varying=True)
+    q0, q1 = ltv.problem(0, spiral.x0), ltv.problem(40, spiral.x0)
+    assert q0.A is not q1.A and q0.P is q1.P  # sparse: only the dynamics rows change
+    assert np.array_equal(q0.A.indptr, q1.A.indptr) and np.array_equal(q0.A.indices, q1.A.indices)
+    c0, c1 = ltv.problem(0, spiral.x0, "condensed"), ltv.problem(40, spiral.x0, "condensed")
+    assert c0.P is not c1.P and c0.P.shape == c1.P.shape
+
+
+def test_sparse_and_condensed_give_the_same_constrained_inputs(disturbed):
+    """Start far from the reference: rotor limits and (soft) state bounds are active."""
+    ocp = LQTracking(disturbed, 20)
+    x = disturbed.x0
+    sols = {f: _solve(ocp.problem(0, x, f)) for f in ("sparse", "condensed")}
+    (Xs, Us), (Xc, Uc) = (ocp.unpack(sols[f].x, f) for f in ("sparse", "condensed"))
+    act = ocp.active_constraints(Xs, Us)
+    assert act["input"] > 0 and act["u0"] > 0  # the rotor limits shape the solution
+    np.testing.assert_allclose(Uc[0], Us[0], atol=1e-6)  # the applied input
+    np.testing.assert_allclose(Uc, Us, atol=1e-4)  # the plan (weakly determined at its end)
+    np.testing.assert_allclose(Xc, Xs, atol=1e-4)
+    # the plan respects the rotor limits
+    G, lo, hi = disturbed.actuators.input_constraints()
+    f = Us @ G.T
+    assert f.min() >= lo.min() - 1e-6 and f.max() <= hi.max() + 1e-6
+
+
+@pytest.mark.parametrize("form", ["sparse", "condensed"])
+def test_move_blocking_holds_inputs_over_blocks(disturbed, form):
+    ocp = LQTracking(disturbed, 20, Nc=6)  # five free moves, the sixth held to the end
+    assert ocp.lq.blocks == (1, 1, 1, 1, 1, 15)
+    sol = _solve(ocp.problem(0, disturbed.x0, form))
+    X, U = ocp.unpack(sol.x, form)
+    np.testing.assert_allclose(U[5:], np.broadcast_to(U[5], U[5:].shape), atol=1e-12)
+    assert np.ptp(U[:6, 0]) > 1e-3  # the free moves do move
+    free = LQTracking(disturbed, 20)
+    Xf, Uf = free.unpack(_solve(free.problem(0, disturbed.x0, form)).x, form)
+    assert not np.allclose(Uf[5:], Uf[5])  # unblocked, the tail would change
+    other = "condensed" if form == "sparse" else "sparse"
+    X2, U2 = ocp.unpack(_solve(ocp.problem(0, disturbed.x0, other)).x, other)
+    np.testing.assert_allclose(U2[0], U[0], atol=1e-6)
+    np.testing.assert_allclose(U2, U, atol=1e-4)
+
+
+def test_soft_state_bounds_record_slack_and_hard_ones_are_infeasible(spiral):
+    """Start beyond the wall x >= -0.5: the soft problem pays slack, the hard one fails."""
+    x = spiral.trim.x.copy()
+    x[0] = -0.7  # 0.2 m beyond the wall
+    soft = LQTracking(spiral, 20)
+    sol = _solve(soft.problem(0, x))
+    s = soft.slacks(sol.x)
+    assert s.min() >= -1e-8 and s.max() > 0.01
+    X, U = soft.unpack(sol.x)
+    viol = np.max(np.maximum(soft.x_lo - X[1:], X[1:] - soft.x_hi))
+    assert viol <= s.max() + 1e-6  # the predicted states exceed the bounds only by slack
+    hard = LQTracking(spiral, 20, soft=False)
+    assert solvers.solve(hard.problem(0, x), "clarabel", "high").status is Status.INFEASIBLE
+
+
+def test_cvxpy_natural_model_and_matrix_qp_have_the_same_optimum(disturbed):
+    """One source of truth: an independent cvxpy model (x, u, dynamics constraints, rotor
+    limits through the mixer, soft state bounds) and the matrix QP of LQTracking, solved by
+    another solver, reach the same optimum value and inputs."""
+    inst, N = disturbed, 15
+    ocp = LQTracking(inst, N)
+    s = inst.system
+    xt, ut = inst.trim
+    A, B = s.linearize(xt, ut, dt=inst.dt)
+    G, lo, hi = inst.actuators.input_constraints()
+    x_lo, x_hi = inst.state_bounds
+    b = np.isfinite(x_lo) | np.isfinite(x_hi)
+    k0 = 10
+    x0 = _offset_state(inst, k0, np.random.default_rng(3), scale=0.3)
+    Xr, Ur = inst.ref_window(k0, N + 1)
+
+    x = cp.Variable((N + 1, s.nx))
+    u = cp.Variable((N, s.nu))
+    sl = cp.Variable((N, int(b.sum())), nonneg=True)
+    cost, cons = 0, [x[0] == x0]
+    for k in range(N):
+        cons.append(x[k + 1] - xt == A @ (x[k] - xt) + B @ (u[k] - ut))
+        cons += [G @ u[k] >= lo, G @ u[k] <= hi]
+        cons += [x[k + 1][b] <= np.where(np.isfinite(x_hi), x_hi, 1e9)[b] + sl[k],
+                 x[k + 1][b] >= np.where(np.isfinite(x_lo), x_lo, -1e9)[b] - sl[k]]
+        cost += 0.5 * cp.quad_form(x[k] - Xr[k], inst.Q) + 0.5 * cp.quad_form(u[k] - Ur[k], inst.R)
+    cost += 0.5 * cp.quad_form(x[N] - Xr[N], inst.Qf)
+    cost += ocp.lq.rho[0] * cp.sum(sl) + 0.5 * ocp.lq.rho_quad[0] * cp.sum_squares(sl)
+    model = cp.Problem(cp.Minimize(cost), cons)
+    model.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+    assert model.status == "optimal"
+
+    prob = ocp.problem(k0, x0)
+    sol = _solve(prob, "piqp")
+    J = sol.objective + ocp.qp().objective_offset(**ocp.params(k0, x0))
+    assert J == pytest.approx(model.value, rel=1e-7)
+    X, U = ocp.unpack(sol.x)
+    np.testing.assert_allclose(U[0], u.value[0], atol=1e-6)
+    np.testing.assert_allclose(U, u.value, atol=1e-4)
+    np.testing.assert_allclose(X, x.value, atol=1e-4)
+    # the plan really uses constraints (so the comparison is not the unconstrained one)
+    assert ocp.active_constraints(X, U)["total"] > 0
+
+
+def test_shift_and_pack_roundtrip(spiral):
+    ocp = LQTracking(spiral, 12)
+    sol = _solve(ocp.problem(3, spiral.x0))
+    X, U = ocp.unpack(sol.x)
+    for form in ("sparse", "condensed"):
+        z = ocp.pack(X, U, form)
+        X2, U2 = ocp.unpack(z, form, x=X[0])
+        np.testing.assert_allclose(U2, U, atol=1e-9)
+    Xs, Us = ocp.shift(X, U, 3)
+    np.testing.assert_allclose(Xs[:-1], X[1:])
+    np.testing.assert_allclose(Us[:-1], U[1:])
+    np.testing.assert_allclose(Us[-1], U[-1])
+
+
+def test_bad_arguments_raise():
+    inst = get_scenario("t5.1-eight").build()
+    with pytest.raises(ValueError, match="N"):
+        LQTracking(inst, 0)
+    with pytest.raises(ValueError, match="Nc"):
+        LQTracking(inst, 10, Nc=3, blocks=[5, 5])
+    with pytest.raises(ValueError, match="form"):
+        LQTracking(inst, 10).qp("dense")
