@@ -1,9 +1,13 @@
-"""The `cablebench` command line: list what the suite has, run scenarios, report, check."""
+"""The `cablebench` command line: list what the suite has, run sweeps, report, check, export."""
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+RUNS_DIR = Path("results") / "runs"
 
 
 def _version() -> str:
@@ -11,6 +15,12 @@ def _version() -> str:
         return version("cablebench")
     except PackageNotFoundError:  # running from a source tree without install
         return "0+unknown"
+
+
+def repo_results() -> Path:
+    """results/ of the source tree this package runs from (editable install), else ./results."""
+    here = Path(__file__).resolve().parent.parent / "results"
+    return here if (here / "baselines").is_dir() else Path("results")
 
 
 def cmd_list(args: argparse.Namespace) -> int:
@@ -23,6 +33,168 @@ def cmd_list(args: argparse.Namespace) -> int:
         print(f"{section}:")
         for name, description in rows:
             print(f"  {name:<28} {description}")
+    if args.what in (None, "suites"):
+        from bench.suites import SUITES
+
+        print("suites:")
+        for name, description in SUITES.items():
+            print(f"  {name:<28} {description}")
+    return 0
+
+
+# ---- run -------------------------------------------------------------------------------------
+def _options(pairs: list[str] | None) -> dict:
+    out = {}
+    for p in pairs or []:
+        if "=" not in p:
+            raise SystemExit(f"--option expects KEY=VALUE, got {p!r}")
+        k, v = p.split("=", 1)
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+    return out
+
+
+def _specs(args):
+    from bench.suites import build_specs
+
+    return build_specs(args.suite, scenario=args.scenario, controller=args.controller, backend=args.backend,
+                       settings=args.settings, horizon=args.horizon, seeds=args.seed, repeats=args.repeats,
+                       n_steps=args.steps, duration=args.duration, substeps=args.substeps,
+                       options=_options(args.option))
+
+
+def _default_out(args) -> Path:
+    if args.suite or not (args.scenario or args.controller):
+        return RUNS_DIR / (args.suite or "default")
+    return RUNS_DIR / "adhoc"
+
+
+def _print_single(row: dict) -> None:
+    """Issue 4's single-run view: every metric, and the thesis' numbers beside the RMSE."""
+    from bench.suites import scenarios
+
+    keys = [k for k in row if k not in ("message_full",)]
+    width = max(len(k) for k in keys)
+    for k in keys:
+        v = row[k]
+        if isinstance(v, float):
+            v = f"{v:.6g}"
+        print(f"  {k:<{width}}  {v}")
+    sc = scenarios().get(row.get("scenario"))
+    thesis = (sc.thesis or {}).get(row.get("controller")) if sc else None
+    if thesis:
+        ours = [row.get(f"rmse_{a}") for a in "xyz"]
+        print(f"\n  Table {sc.table} RMSE (m)      x        y        z")
+        print("  thesis          " + "  ".join(f"{v:7.4f}" for v in thesis))
+        print("  cablebench      " + "  ".join(f"{float(v):7.4f}" for v in ours)
+              + f"   ({row.get('n_steps')} of {row.get('n_steps_planned')} steps)")
+    if row.get("message_full") and row.get("status") != "completed":
+        print("\n" + str(row["message_full"]))
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from bench.runner import run_sweep, summary_table
+    from bench.suites import DEFAULT_TIME_LIMIT, SKIP_AFTER_TIMEOUTS
+
+    try:
+        specs = _specs(args)
+    except ValueError as exc:
+        print(f"cablebench run: {exc}", file=sys.stderr)
+        return 2
+    if not specs:
+        print("cablebench run: the selection is empty (nothing registered matches)", file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out else _default_out(args)
+    limit = args.time_limit
+    if limit is None and (args.suite or "default") in ("default", "baseline") and not (args.scenario or args.controller):
+        limit = DEFAULT_TIME_LIMIT  # the quick suites stay quick; thesis/full and ad-hoc runs are unlimited
+    if limit is not None and limit <= 0:
+        limit = None
+    isolate = args.isolate if args.isolate is not None else limit is not None
+    quick = (args.suite or "default") in ("default",) and not (args.scenario or args.controller)
+    skip_after = args.skip_after_timeouts if args.skip_after_timeouts is not None else \
+        (SKIP_AFTER_TIMEOUTS if quick else None)
+    print(f"cablebench run: {len(specs)} runs -> {out} (executor {args.executor}"
+          + (" in an isolated worker process" if isolate and args.executor == "serial" else "")
+          + (f", time limit {limit:g} s per run" if limit else "") + ")", file=sys.stderr)
+    res = run_sweep(specs, out, executor=args.executor, workers=args.workers, scheduler=args.scheduler,
+                    time_limit=limit, progress=not args.quiet, rerun=args.rerun, rerun_failed=args.rerun_failed,
+                    keep_traces=not args.no_traces, isolate=isolate, skip_after_timeouts=skip_after or None)
+    df = res.table()
+    if len(specs) == 1 and len(df):
+        _print_single(df.iloc[0].to_dict())
+    else:
+        print(summary_table(df))
+    counts = df["status"].value_counts().to_dict() if len(df) else {}
+    print(f"\n{res.n_run} runs made, {res.n_skipped} already in the store; statuses "
+          + ", ".join(f"{k}: {v}" for k, v in sorted(counts.items()))
+          + f"; wall time {res.wall_time:.1f} s; store {out}/{res.store.TABLE}")
+    if args.report:
+        from bench.report import write_report
+
+        path = write_report(out)
+        print(f"report: {path}")
+    return 0
+
+
+# ---- report / check / export -------------------------------------------------------------------
+def _latest_run_dir() -> Path | None:
+    if not RUNS_DIR.is_dir():
+        return None
+    dirs = [d for d in RUNS_DIR.iterdir() if d.is_dir() and ((d / "rows").is_dir() or (d / "runs.csv").is_file())]
+    return max(dirs, key=lambda d: d.stat().st_mtime) if dirs else None
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from bench.report import write_report
+
+    run_dir = Path(args.dir) if args.dir else _latest_run_dir()
+    if run_dir is None or not run_dir.is_dir():
+        print("cablebench report: no results directory (run `cablebench run` first or pass DIR)", file=sys.stderr)
+        return 2
+    path = write_report(run_dir, out=args.out, max_figures=args.max_figures)
+    print(f"report: {path}")
+    return 0
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from bench.check import DEFAULT_BASELINE, check_run, update_baseline
+
+    run_dir = Path(args.dir) if args.dir else RUNS_DIR / "baseline"
+    baseline = Path(args.baseline) if args.baseline else repo_results() / "baselines" / DEFAULT_BASELINE
+    if not run_dir.is_dir():
+        print(f"cablebench check: no run directory {run_dir}; make one with "
+              f"`cablebench run --suite baseline --out {run_dir}`", file=sys.stderr)
+        return 2
+    if args.update:
+        n = update_baseline(run_dir, baseline)
+        print(f"baseline updated: {baseline} ({n} runs)")
+        return 0
+    report = check_run(run_dir, baseline)
+    print(report.text())
+    return 0 if report.ok else 1
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from bench.export import export
+
+    if args.out is None:  # `export OUT --scenario ...`: the one positional is the output
+        if args.source is None:
+            print("cablebench export: give RUN_DIR OUT, or --scenario ... OUT", file=sys.stderr)
+            return 2
+        source, out = None, args.source
+    else:
+        source, out = args.source, args.out
+    if source is None and not args.scenario:
+        print("cablebench export: give a run directory or --scenario", file=sys.stderr)
+        return 2
+    summary = export(out, run_dir=source, scenario=args.scenario, controller=args.controller,
+                     backend=args.backend, n_steps=args.steps, every=args.every, per_run=args.per_run,
+                     max_runs=args.max_runs, compare=args.compare, profile=args.settings,
+                     qpbenchmark=args.qpbenchmark)
+    print(summary)
     return 0
 
 
@@ -30,15 +202,81 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cablebench", description=__doc__)
     parser.add_argument("--version", action="version", version=f"cablebench {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("list", help="list systems, backends, scenarios and controllers")
-    p.add_argument("what", nargs="?", choices=["systems", "backends", "scenarios", "controllers"],
+    p = sub.add_parser("list", help="list systems, backends, scenarios, controllers and suites")
+    p.add_argument("what", nargs="?", choices=["systems", "backends", "scenarios", "controllers", "suites"],
                    help="only this section")
     p.set_defaults(func=cmd_list)
+
+    p = sub.add_parser("run", help="run a suite or a selection of scenarios x controllers x backends",
+                       description="Without arguments: the default suite. Values may be repeated or "
+                                   "comma-separated. Rerunning into the same --out completes only missing runs.")
+    p.add_argument("--suite", choices=["default", "thesis", "full", "baseline"],
+                   help="named suite (default when nothing is selected)")
+    p.add_argument("--scenario", action="append", help="scenario name(s)")
+    p.add_argument("--controller", action="append", help="controller name(s)")
+    p.add_argument("--backend", action="append", help="backend name(s), or 'all' (optimisation-based controllers)")
+    p.add_argument("--settings", action="append", help="accuracy profile(s): default, low, mid, high")
+    p.add_argument("--horizon", action="append", help="prediction horizon(s) (receding-horizon controllers)")
+    p.add_argument("--seed", "--seeds", dest="seed", action="append",
+                   help="seed(s): 0 = the thesis' start; s > 0 perturbs the initial state")
+    p.add_argument("--repeats", type=int, default=1, help="repeat every run (timing statistics)")
+    p.add_argument("--steps", type=int, help="truncate every run to this many control steps")
+    p.add_argument("--duration", type=float, help="override the scenario duration (s)")
+    p.add_argument("--substeps", type=int, help="RK4 substeps of the plant per control step (4)")
+    p.add_argument("--option", action="append", metavar="KEY=VALUE", help="controller option (JSON value)")
+    p.add_argument("--out", help="results directory (default results/runs/<suite> or results/runs/adhoc)")
+    p.add_argument("--executor", choices=["serial", "processes", "dask"], default="serial",
+                   help="serial (timing-clean, default), local worker processes, or Dask")
+    p.add_argument("--workers", type=int, help="worker processes (processes executor / Dask LocalCluster)")
+    p.add_argument("--scheduler", help="address of an existing Dask scheduler (implies --executor dask)")
+    p.add_argument("--time-limit", type=float, help="seconds per run (default and baseline suites: 15; 0: none)")
+    p.add_argument("--isolate", action=argparse.BooleanOptionalAction, default=None,
+                   help="serial runs in a worker process killed at the hard deadline (1.5 x limit + 10 s); "
+                        "default: on when a time limit is set")
+    p.add_argument("--skip-after-timeouts", type=int, metavar="K",
+                   help="skip a backend's remaining runs once it timed out K times (default suite: 2; 0: never)")
+    p.add_argument("--rerun", action="store_true", help="run every spec again, even if stored")
+    p.add_argument("--rerun-failed", action="store_true", help="run stored runs that did not complete again")
+    p.add_argument("--no-traces", action="store_true", help="do not store per-step traces")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--report", action="store_true", help="write the report when the sweep ends")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("report", help="Markdown report with figures from a results directory")
+    p.add_argument("dir", nargs="?", help="results directory (default: the newest under results/runs)")
+    p.add_argument("--out", help="report directory (default DIR/report)")
+    p.add_argument("--max-figures", type=int, default=40, help="cap on per-scenario figures")
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("check", help="compare a run with the stored baselines (exit 1 on a regression)")
+    p.add_argument("dir", nargs="?", help="run directory (default results/runs/baseline)")
+    p.add_argument("--baseline", help="baseline file (default results/baselines/baseline.csv)")
+    p.add_argument("--update", action="store_true", help="write the baseline from this run instead")
+    p.set_defaults(func=cmd_check)
+
+    p = sub.add_parser("export", help="write the QP instances of a run as qpsolvers .npz + a qpbenchmark test set")
+    p.add_argument("source", nargs="?", help="run directory (or OUT when --scenario is given)")
+    p.add_argument("out", nargs="?", help="output directory")
+    p.add_argument("--scenario", action="append", help="replay these scenarios instead of a run directory")
+    p.add_argument("--controller", action="append", help="controller(s) to replay (default: every QP-based one)")
+    p.add_argument("--backend", action="append", help="backend(s) of the replayed controllers")
+    p.add_argument("--steps", type=int, default=100, help="steps replayed per run (--scenario mode)")
+    p.add_argument("--every", type=int, default=10, help="keep every k-th QP of a replayed run")
+    p.add_argument("--per-run", type=int, default=3, help="QPs kept per replayed run")
+    p.add_argument("--max-runs", type=int, default=20, help="runs replayed from a run directory")
+    p.add_argument("--settings", default="low", help="profile of the suite's own success rates (--compare)")
+    p.add_argument("--compare", action="store_true",
+                   help="solve every exported QP with the suite's qpsolvers/* backends and report success rates")
+    p.add_argument("--qpbenchmark", metavar="CMD",
+                   help="qpbenchmark executable to run on the exported set and compare (implies --compare)")
+    p.set_defaults(func=cmd_export)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if getattr(args, "scheduler", None):
+        args.executor = "dask"
     return args.func(args)
 
 

@@ -235,10 +235,16 @@ class NMPCProblem:
                 if nh and self.hard_bounds == "rows":
                     xb.append(add(X[k][self.i_hard], self.x_lo[self.i_hard], self.x_hi[self.i_hard], False))
                 if ns:
-                    xs = X[k][self.i_soft]
-                    # one slack per component, shared by its two bounds (only one can be active)
-                    xb.append(add(xs - S[k], -np.inf, self.x_hi[self.i_soft], False))
-                    xb.append(add(xs + S[k], self.x_lo[self.i_soft], np.inf, False))
+                    # one slack per component, shared by its two bounds (only one can be active);
+                    # a row only for each finite side
+                    up = np.flatnonzero(np.isfinite(self.x_hi[self.i_soft]))
+                    dn = np.flatnonzero(np.isfinite(self.x_lo[self.i_soft]))
+                    if len(up):
+                        xb.append(add(X[k][self.i_soft[up].tolist()] - S[k][up.tolist()], -np.inf,
+                                      self.x_hi[self.i_soft[up]], False))
+                    if len(dn):
+                        xb.append(add(X[k][self.i_soft[dn].tolist()] + S[k][dn.tolist()],
+                                      self.x_lo[self.i_soft[dn]], np.inf, False))
             xb = np.concatenate(xb) if xb else empty
             stages.append(_Stage(ix, iu, is_, gap, r_x0, r_ug, xb))
         self.stages = stages

@@ -7,16 +7,31 @@ from the shifted previous solution (primal and multipliers). ``nmpc_rti`` takes 
 Gauss-Newton SQP step per control step (real-time iteration, Diehl et al.).
 
 Backends (stable names, the ``backend`` argument):
-- ``casadi/ipopt``: interior point (MUMPS), our structure-exploiting Jacobian and
-  Gauss-Newton (default) or exact Hessian.
+- ``casadi/ipopt``: interior point (MUMPS), our structure-exploiting Jacobian and the
+  Gauss-Newton (default) or exact Hessian; adaptive barrier update, warm-started
+  (warm_start_init_point, bound pushes 1e-9, bound_relax_factor 0 so that the returned
+  point satisfies the bounds exactly).
 - ``casadi/fatrop``: structure-exploiting interior point. CasADi's fatrop interface
   detects the OCP structure itself (the NLP is written for it: stage-wise variables,
   gap rows ``x_{k+1} - F(x_k, u_k)`` first in each stage, equality flags) but accepts no
-  user Jacobian or Hessian: it always uses CasADi's own AD of the whole NLP and the
-  exact Hessian, which costs several times our functions (see the report in the module
-  tests / docs).
-- ``casadi/sqpmethod+<qp>``: CasADi's SQP with the QP plugin <qp> (qrqp, osqp, proxqp,
-  ...); Gauss-Newton Hessian by default (the QPs are convex).
+  user Jacobian or Hessian ("Unknown option: hess_lag"; a non-exact
+  hessian_approximation fails an assertion): it always uses CasADi's own AD of the whole
+  NLP and the exact Hessian, each about 2.3x the cost of our functions (VM, N=20).
+  warm_start_init_point is not set: with it the cold first solve fails.
+- ``casadi/sqpmethod+<qp>``: CasADi's SQP with the QP plugin <qp>, Gauss-Newton Hessian
+  by default (convex QPs), full steps (see ``_make_solver``). Measured here on the
+  constrained NMPC QPs (one quad N=8 and two quads N=20, rotor rows + state bounds):
+  works: piqp (right, fastest: 2 ms / 12 ms per QP), qpoases (right, slow: 0.3 s /
+  72 s cold), nlpsol (IPOPT as the QP solver: right, slow), hpipm (only with hard bounds,
+  ``soft=False``: CasADi's hpipm interface admits no controls at the terminal stage, where
+  our terminal slacks sit; 1.9 s per QP at N=50); osqp (right to ~1e-7 but hits max_iter
+  at eps 1e-8: 0.8 s / 5.6 s). Unusable: qrqp (returns "success" with a state bound
+  violated by 0.05 and the objective 3x too low whenever state bounds and the rotor rows
+  are both present; fine without state bounds), highs (QP primal right, but inside
+  sqpmethod the iteration stalls at dual residual ~55: Search_Direction_Becomes_Too_Small),
+  proxqp (claims PRIMAL_INFEASIBLE), daqp (status 0, returns zeros), ipqp (max_iter /
+  Non_Regular_Sensitivities), superscs (25-150 s, inaccurate), fatrop as a QP plugin
+  (fails after 890 iterations), clp/cbc ("Not an LP"), cplex/gurobi (plugin not found).
 - ``nmpc_rti`` also takes ``casadi/<qp>``: our own Gauss-Newton RTI step, one QP of the
   CasADi conic plugin <qp> per control step (one Jacobian evaluation per step, where
   sqpmethod with max_iter=1 evaluates it twice).
@@ -236,7 +251,7 @@ class NMPCController(Controller):
         self.max_iter = o.get("max_iter")
         self.init_iterations = int(o.get("init_iterations", 1))
         self._make_solver(o.get("solver_options") or {})
-        self._guess = None  # (k, w, lam_g, lam_x) of the last accepted solution
+        self._guess = None  # (k, w, lam_g, lam_x) of the last finite iterate (the next warm start)
         self._plan = None  # (k, U) of the last accepted plan
 
     def _make_solver(self, extra: dict) -> None:
@@ -339,8 +354,9 @@ class NMPCController(Controller):
     def _rti_step(self, w, p, lam_g, lam_x, iterations: int = 1):
         """Gauss-Newton SQP step(s) with full steps: linearise at w, one QP, w += dw."""
         prob = self.problem
-        t_total, n_done, st = 0.0, 0, {}
+        n_done, st = 0, {}
         t_jac = t_qp = 0.0
+        p0 = time.process_time()
         for _ in range(max(1, iterations)):
             t0 = time.perf_counter()
             f, grad, g, J = prob.jac_fg_fn(w, p)
@@ -361,6 +377,7 @@ class NMPCController(Controller):
         stats = {"return_status": st.get("return_status", ""), "success": bool(st.get("success", False)),
                  "unified_return_status": st.get("unified_return_status", ""),
                  "t_wall_total": t_jac + t_qp, "t_wall_jacobian": t_jac, "t_wall_QP": t_qp,
+                 "t_proc_total": time.process_time() - p0,
                  "qp_iter_count": st.get("iter_count")}
         return {"x": w, "lam_g": lam_g, "lam_x": lam_x, "f": prob.cost(w, p)}, stats, n_done
 
