@@ -295,11 +295,16 @@ def suite_success(out: str | Path, *, profile: str = "low", backends: list[str] 
     available = solvers_api("available_backends")
     if load is None or solve is None:
         raise RuntimeError("solvers.solve / solvers.load_problem are not available")
+    import qpsolvers
+
     names = backends or [b for b in available() if b.startswith("qpsolvers/")]
+    dense_only = {b for b in names if b.split("/", 1)[-1] not in qpsolvers.sparse_solvers}
     rows = []
     for path in sorted((Path(out) / "data").glob("*.npz")):
         qp = load(path)
         for b in names:
+            if b in dense_only and qp.P.shape[0] > DENSE_MAX:
+                continue  # as in the dense test set: dense-only solvers skip large problems
             res = solve(qp, b, profile)  # no time limit: qpbenchmark's success rate ignores runtime too
             rows.append({"problem": path.stem, "solver": b.split("/", 1)[-1], "backend": b,
                          "success": bool(res.success(profile)), "status": str(res.status),

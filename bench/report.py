@@ -179,6 +179,10 @@ def canonical(df, scenario: str, controller: str):
     return max((r for _, r in d.iterrows()), key=key)
 
 
+def _int(v) -> str:
+    return "" if _is_nan(v) else str(int(float(v)))
+
+
 def _num0(v) -> float:
     return 0.0 if _is_nan(v) else float(v)
 
@@ -292,7 +296,7 @@ def comparison_table(g) -> str:
     g = g.sort_values(["_ok", "_t"], ascending=[False, True])
     rows = []
     for _, r in g.iterrows():
-        rows.append([r.get("backend") or "(default)", r.get("status"), r.get("n_failures"),
+        rows.append([r.get("backend") or "(default)", r.get("status"), _int(r.get("n_failures")),
                      _f(r.get("rmse_x")), _f(r.get("rmse_y")), _f(r.get("rmse_z")),
                      _ms(r.get("solve_time_median")), _ms(r.get("solve_time_p95")), _ms(r.get("solve_time_max")),
                      _ms(_wall(r, "median")), _ms(_wall(r, "max")),
@@ -529,7 +533,8 @@ def write_report(run_dir: str | Path, out: str | Path | None = None, *, max_figu
         bad = df
     if len(bad):
         rows = [[r["run_id"], r["scenario"], r["controller"], r.get("backend") or "", r.get("settings"),
-                 r.get("status"), r.get("n_failures"), r.get("failure_statuses") if not _is_nan(r.get("failure_statuses")) else "",
+                 r.get("status"), _int(r.get("n_failures")),
+                 r.get("failure_statuses") if not _is_nan(r.get("failure_statuses")) else "",
                  (str(r.get("message")) if not _is_nan(r.get("message")) else "")[:160]]
                 for _, r in bad.iterrows()]
         md.append(f"{len(bad)} of {len(df)} runs did not complete or had failed solves.\n")

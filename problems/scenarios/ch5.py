@@ -41,6 +41,14 @@ State constraints, section 5.4.1 (L1160, L1183, L1219):
   [88, 92], beta1 in [40, 50] and **beta2 in [-50, -40]** (the mirror image; beta2 in
   [40, 50] would exclude the operating point by 85 deg). "alpha1 = alpha2" is a shorthand
   for "both", not an equality constraint.
+- the spiral's period is not printed (references.py chose 10 s): with alpha held within
+  +-2 deg of 90 deg the cables can give the payload at most g tan(2 deg) = 0.34 m/s^2
+  across the formation (y), less than the 0.39 m/s^2 a 10 s unit-radius turn needs, so
+  the printed angle band would make the printed spiral untrackable (measured: the LMPC
+  overshoots in y by over 1 m). Section 5.4.1's spiral uses ``SPIRAL_PERIOD_541`` = 15 s
+  (0.18 m/s^2, two turns in 30 s): the band is still active (the approach from (0, 0, 0)
+  saturates it), the spiral is trackable. Table 5.2 prints no such band (70..100 deg) and
+  keeps the 10 s spiral.
 - the eight (L1219) prints only the payload bounds ("including x <= -0.4 and
   -1.0 <= y <= 1.0"): those two are used; with the unit-amplitude eight y = sin(2wt) the y
   bounds are touched at the lobe tips.
@@ -126,12 +134,15 @@ register(Scenario(
     **_COMMON,
 ))
 # beyond the thesis: three quads (azel convention, cables at 45 deg elevation, 120 deg apart),
-# the spiral with section 5.4.1's wall; weights extended per quad as for two
+# the spiral with section 5.4.1's wall; weights extended per quad as for two. It starts on
+# the reference: from (0, 0, 0), 1 m off, the LMPC's first moves (thrust of quad 1 at its
+# lower limit, cable 1 swinging below the horizontal) leave the linear model's validity and
+# the plant diverges within 2 s (measured at N = 50), as the saturated LQR does.
 register(Scenario(
     name="x5-three-spiral",
-    description="Beyond the thesis: three quads on the spiral from (0,0,0), wall x >= -0.5, "
+    description="Beyond the thesis: three quads on the spiral, starting on it, wall x >= -0.5, "
                 "attitudes within +-20 deg, rotor limits; LMPC vs saturated LQR",
-    system="three", reference="spiral", duration=30.0, start=(0.0, 0.0, 0.0),
+    system="three", reference="spiral", duration=30.0,
     Q=(100, 1, 100, 1, 100, 1) + (1,) * 30, R=(0.01, 0.1, 0.1, 0.1) * 3,
     state_bounds={"xP": (-0.5, None),
                   **{f"{a}{k}": (-20.0, 20.0) for k in (1, 2, 3) for a in ("phi", "theta")}},

@@ -251,3 +251,19 @@ def test_closed_loop_smoke(inst):
     m = run_metrics(inst, tr)
     assert tr.status == "completed" and m["n_failures"] == 0
     assert np.all(np.isfinite(tr.solves["solve_time"]))
+
+
+def test_compile_function_caches_and_matches(tmp_path):
+    """The compiled-C path (used with compiled=True for the per-stage Jacobian) returns the
+    same values as CasADi's VM and builds each library once."""
+    from problems.nmpc_problem import compile_function
+
+    x = ca.SX.sym("x", 3)
+    f = ca.Function("tiny_jac", [x], [ca.sin(x) * x[0], ca.jacobian(ca.sin(x) * x[0], x)])
+    g = compile_function(f, flags=("-O0",), cache_dir=tmp_path)
+    v = np.array([0.3, -1.2, 2.0])
+    for a, b in zip(f(v), g(v)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-15)
+    libs = list((tmp_path / "casadi").glob("*.so"))
+    compile_function(f, flags=("-O0",), cache_dir=tmp_path)
+    assert len(libs) == 1 and list((tmp_path / "casadi").glob("*.so")) == libs
