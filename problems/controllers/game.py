@@ -97,6 +97,7 @@ class GameController(Controller):
                    "optimum and an incentive, follower quad 2 best-responds (recursion or any QP backend)")
     uses_backend = True
     default_backend = None  # None: the recursions
+    supported_systems = (2,)  # a leader and a follower
 
     def setup(self) -> None:
         o = dict(self.options)

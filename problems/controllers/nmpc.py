@@ -86,6 +86,11 @@ _UNIFIED_STATUS = {
 }
 
 
+def _casadi_qp_plugins(installed: list[str]) -> list[str]:
+    """The CasADi conic plugins the solver registry found working here."""
+    return [b.split("/", 1)[1] for b in installed if b.startswith("casadi/")]
+
+
 def parse_backend(backend: str) -> tuple[str, str | None]:
     """("ipopt" | "fatrop" | "sqpmethod" | "conic", qp plugin or None) of a backend name."""
     if not isinstance(backend, str) or not backend.startswith("casadi/"):
@@ -199,6 +204,11 @@ class NMPCController(Controller):
     """
 
     name = "nmpc"
+
+    @staticmethod
+    def supported_backends(installed: list[str]) -> list[str]:
+        """NLP solvers, and sqpmethod with every working CasADi QP plugin (for sweeps)."""
+        return ["casadi/ipopt", "casadi/fatrop"] + [f"casadi/sqpmethod+{p}" for p in _casadi_qp_plugins(installed)]
     description = "nonlinear MPC (thesis 5.3): multiple shooting on RK4, CasADi NLP re-solved each step"
     uses_backend = True
     default_backend = "casadi/sqpmethod+piqp"
@@ -451,6 +461,12 @@ class NMPCRTIController(NMPCController):
     description = "nonlinear MPC by real-time iteration: one Gauss-Newton SQP step per control step"
     default_backend = "casadi/piqp"
     rti = True
+
+    @staticmethod
+    def supported_backends(installed: list[str]) -> list[str]:
+        """One QP step of each working CasADi QP plugin, or one sqpmethod iteration."""
+        plugins = _casadi_qp_plugins(installed)
+        return [f"casadi/{p}" for p in plugins] + [f"casadi/sqpmethod+{p}" for p in plugins]
 
     def setup(self) -> None:
         super().setup()
