@@ -164,8 +164,9 @@ def hpipm_structure(prob: NMPCProblem) -> dict:
     return {"N": prob.N, "nx": nx, "nu": nu, "ng": ng}
 
 
-def _status(stats: dict, kind: str, rti: bool) -> Status:
+def _status(stats: dict, kind: str, rti: bool, max_iter: int | None = None) -> Status:
     rs = str(stats.get("return_status", ""))
+    n_it = int(stats.get("iter_count", 0) or 0)
     if kind == "ipopt" and rs in _IPOPT_STATUS:
         st = _IPOPT_STATUS[rs]
     elif stats.get("success", False):
@@ -178,6 +179,8 @@ def _status(stats: dict, kind: str, rti: bool) -> Status:
         st = Status.TIME_LIMIT
     elif "infeasib" in rs.lower():
         st = Status.INFEASIBLE
+    elif max_iter is not None and n_it >= max_iter:  # fatrop reports its limit as a number only
+        st = Status.MAX_ITER
     else:
         st = _UNIFIED_STATUS.get(str(stats.get("unified_return_status", "")), Status.ERROR)
     if rti and st is Status.MAX_ITER and int(stats.get("iter_count", 0) or 0) >= 1:
@@ -400,7 +403,8 @@ class NMPCController(Controller):
         w = np.asarray(sol["x"], float).ravel()
         lam_g = np.asarray(sol["lam_g"], float).ravel()
         lam_x = np.asarray(sol["lam_x"], float).ravel()
-        status = _status(stats, self.kind if self.kind != "conic" else "qp", self.rti)
+        limit = None if self.kind == "conic" else int(self.max_iter or (200 if self.kind in ("ipopt", "fatrop") else 100))
+        status = _status(stats, self.kind if self.kind != "conic" else "qp", self.rti, limit)
         found = bool(np.all(np.isfinite(w)))
         pr = du = gap = obj = float("nan")
         if found:

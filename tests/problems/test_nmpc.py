@@ -12,7 +12,7 @@ import qpsolvers
 
 from problems.controllers import CONTROLLERS, make_controller
 from problems.controllers.nmpc import parse_backend, profile_tol
-from problems.nmpc_problem import NMPCProblem, linear_model, nonlinear_model
+from problems.nmpc_problem import NMPCProblem, nonlinear_model
 from problems.scenarios import Scenario
 from solvers.lq import solve_riccati, tracking_lq
 from solvers.types import Status
