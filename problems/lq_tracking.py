@@ -74,6 +74,23 @@ DEFAULT_RHO = 1e4
 #: other dense active-set solvers reject a singular P) and regularises the slack block.
 DEFAULT_RHO_QUAD = 1.0
 FORMS = ("sparse", "condensed")
+#: Entries below this fraction of a matrix's largest are set to zero (``_prune``).
+PRUNE_RTOL = 1e-14
+
+
+def _prune(M: np.ndarray, rtol: float = PRUNE_RTOL) -> np.ndarray:
+    """M with the entries below ``rtol * max|M|`` set to exactly zero.
+
+    Why: the zero-order-hold matrix exponential fills half of A with values of 1e-17 ..
+    1e-68 (couplings that are zero in the continuous model), and the inverse mixer G has
+    round-off entries of 1e-17. Kept, they are structural nonzeros of the sparse QP (the
+    two-quad N = 50 dynamics rows had 23543 nonzeros, 11648 of them below 1e-12) that
+    every sparse solver factorises for nothing; dropped, the model changes by less than
+    its round-off.
+    """
+    M = np.array(M, dtype=float)
+    M[np.abs(M) < rtol * np.abs(M).max(initial=0.0)] = 0.0
+    return M
 
 
 class LQTracking:
@@ -121,7 +138,7 @@ class LQTracking:
         self.Nc = Nc
 
         # ---- the model
-        self.A, self.B = s.linearize(self.x_trim, self.u_trim, dt=inst.dt)
+        self.A, self.B = (_prune(M) for M in s.linearize(self.x_trim, self.u_trim, dt=inst.dt))
         if self.time_varying:
             self._linearise_along_reference(model_substeps)
             A0, B0, c0 = self.linearization(0)
@@ -133,6 +150,7 @@ class LQTracking:
         self.has_input_limits = bool(input_limits and inst.scenario.rotor_limits)
         if self.has_input_limits:
             G, lo, hi = inst.actuators.input_constraints()
+            G = _prune(G)
             f_trim = G @ self.u_trim
             D = np.vstack([G, -G])
             d = np.concatenate([hi - f_trim, -(lo - f_trim)])
