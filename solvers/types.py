@@ -1,6 +1,52 @@
 """Data types shared by every backend: statuses, accuracy profiles and the solve result.
 
 This module is the bottom of the suite: it knows nothing of quadrotors, only of QPs.
+
+Timings of a :class:`QPResult`, in seconds. ``solve_time`` is everything the solver library
+did in this call, its own setup or update (factorisation) included whenever it happens in
+the call, so that one solver gives one number whatever layer calls it and no solver wins a
+solver-time profile by doing its work in a "setup" phase. ``setup_time`` is the preparation
+outside the solver library (our conversions; cvxpy's model build and parameter
+application; qpsolvers' conversions; CasADi's conic build). ``wall_time`` is the whole call
+through our layer, so ``wall_time - solve_time`` is the modelling layers' cost. Where
+``solve_time`` comes from (audited against our clock and direct library calls: 0 <
+solve_time <= wall_time on every backend, tests/solvers/test_timing.py):
+
+==================================  ===================================================  =====
+backend                             solve_time source                                    unit
+==================================  ===================================================  =====
+osqp, qpsolvers/osqp, cvxpy/OSQP    OSQP ``info.run_time`` (setup or update, solve,      s
+                                    polish)
+piqp, qpsolvers/piqp, cvxpy/PIQP    PIQP ``info.run_time``, ``compute_timings`` on       s
+                                    (setup or update + solve)
+proxqp, qpsolvers/proxqp            proxsuite ``info.run_time``, ``compute_timings`` on  us
+                                    (init or update + solve)
+clarabel                            our clock around the constructor or ``update`` and   s
+                                    ``solve``: Clarabel's own ``solve_time`` adds the
+                                    constructor's setup timer to every later solve
+qpsolvers/clarabel                  Clarabel ``solve_time`` (a fresh solver per call:    s
+                                    its setup + solve)
+qpsolvers/ecos, cvxpy/ECOS          ECOS ``tsetup + tsolve``                             s
+qpsolvers/scs, cvxpy/SCS            SCS ``setup_time + solve_time``                      ms
+qpsolvers/qpalm, cvxpy/QPALM        QPALM ``info.run_time`` (setup + solve)              s
+cvxpy/DAQP                          DAQP ``setup_time + solve_time``: on an equality-    s
+                                    only QP all its work is in its setup (its solve
+                                    phase alone, once reported here, is ~40 ns)
+cvxpy/HIGHS                         ``Highs.getRunTime()``                               s
+qpsolvers/daqp, qpsolvers/quadprog  none reported: qpsolvers' clock around the           s
+                                    library's one call (setup included)
+qpsolvers/highs                     none reported: qpsolvers' clock around ``run()``     s
+                                    (``passModel``, a data copy, is setup_time)
+cvxpy/CLARABEL, cvxpy/PROXQP        our clock around cvxpy's ``solve_via_data`` (cvxpy   s
+                                    converts to the solver's format, then calls it):
+                                    Clarabel's solve_time is stale on cvxpy's warm
+                                    re-solves, and cvxpy reads ProxQP's run_time
+                                    without ``compute_timings`` (always 0)
+casadi/<plugin>                     CasADi's ``t_wall_solver`` where it is nonzero, else s
+                                    our clock around the conic call (osqp and superscs
+                                    report 0, qrqp reports no stats)
+riccati                             our clock around ``solve_riccati`` (no setup)        s
+==================================  ===================================================  =====
 """
 from __future__ import annotations
 
@@ -43,8 +89,12 @@ class Profile:
 
 
 PROFILES: dict[str, Profile] = {
-    # qpbenchmark's "default" profile keeps each solver's own defaults and judges success
-    # with the low-accuracy tolerance.
+    # The solver options of each profile are qpbenchmark's (backends/options.py). Success
+    # thresholds are too, except "default": qpbenchmark 2.7.1 keeps each solver's defaults
+    # and counts any residual below 1.0 as solved (test_set.define_tolerances); the suite
+    # keeps the defaults but judges them at the low-accuracy 1e-3, since a residual of 0.5
+    # certifies nothing for control. (Exported test sets carry these tolerances, so
+    # qpbenchmark judges the exported QPs at 1e-3 as well: cablebench export.)
     "default": Profile("default", tol=1e-3, eps_abs=None, eps_rel=None),
     "low": Profile("low", tol=1e-3, eps_abs=1e-3, eps_rel=0.0),
     "mid": Profile("mid", tol=1e-6, eps_abs=1e-6, eps_rel=0.0),
@@ -68,10 +118,10 @@ def get_profile(settings: str | Profile) -> Profile:
 class QPResult:
     """Everything one solve reports, computed the same way for every backend.
 
-    Times are in seconds. ``setup_time`` is what the backend spent building or updating its
-    own data (factorisation, canonicalisation), ``solve_time`` what the solver itself reports
-    (or measures around its solve call), ``wall_time`` the whole call including the modelling
-    layer (cvxpy compilation, qpsolvers conversions, our own bookkeeping).
+    Times are in seconds (the module docstring says where each backend's come from):
+    ``solve_time`` is the solver library's own work in this call, setup or update included;
+    ``setup_time`` the preparation outside the library (conversions, cvxpy compilation);
+    ``wall_time`` the whole call including the modelling layer and our bookkeeping.
     Residuals follow qpsolvers' definitions (``qpsolvers.Solution``) and are NaN when no
     primal point was found; duals are None where a backend does not return them.
     ``objective`` is 1/2 x'Px + q'x, for LQ problems the LQ cost (the same whichever QP

@@ -37,8 +37,9 @@ class WarmStart:
 class RawSolution:
     """What a backend returns: the solver's answer before any accuracy check.
 
-    ``setup_time`` is what the backend spent on building or updating the solver's data for
-    this call (0 when everything was reused), ``solve_time`` the solver's own time.
+    ``solve_time`` is the solver library's own work in this call, its setup or update
+    included (see ``solvers.types``); ``setup_time`` the backend's preparation outside the
+    library (conversions, model builds; 0 when everything was reused).
     """
 
     status: Status

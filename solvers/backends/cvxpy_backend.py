@@ -6,11 +6,20 @@ the design notes measured, parameterising anything bigger makes compilation expl
 new matrix object, or a change in which bounds are finite, rebuilds and recompiles the
 model; that time is reported as ``setup_time``. Rows with infinite bounds are left out of
 the model (cvxpy rejects infinite parameter values), their multipliers reported as 0.
+
+A solve runs cvxpy's pipeline in its three documented steps (``get_problem_data``,
+``SolvingChain.solve_via_data``, ``unpack_results``) so that the solver call can be timed
+apart from cvxpy's parameter application and result unpacking. ``solve_time`` is the
+solver's own total for the call where cvxpy passes it on with a known meaning
+(``REPORTED_TIME``), else our clock around ``solve_via_data`` (the solver interface, i.e.
+cvxpy's conversion to the solver's format plus the library call). ``setup_time`` is the
+model rebuild (when matrices changed) plus ``get_problem_data``.
 """
 from __future__ import annotations
 
 import time
 import warnings
+from typing import Any, Callable
 
 import cvxpy as cp
 import numpy as np
@@ -30,6 +39,33 @@ CANDIDATES = ("CLARABEL", "DAQP", "ECOS", "HIGHS", "OSQP", "PIQP", "PROXQP", "QP
 # its sparse QP rejects.)
 DENSE = {"DAQP", "PROXQP"}
 QUIET = {"HIGHS": {"output_flag": False}}
+EXTRA = {"PIQP": {"compute_timings": True}}  # else PIQP reports run_time = 0
+# Solvers never warm-started through cvxpy: cvxpy 1.9's cached-solver path for PROXQP passes
+# proxsuite 0.8's dense QP.update an argument it rejects (a TypeError on every warm re-solve,
+# measured here), so each PROXQP solve sets up a new solver.
+COLD_ONLY = {"PROXQP"}
+
+
+def _stats_total(stats: Any) -> float:
+    return stats.setup_time + stats.solve_time
+
+
+# What cvxpy's solver_stats hold for each solver, in seconds (cvxpy 1.9 interfaces): the
+# solver's total for the call, setup included (these interfaces set up a new solver object
+# per call, or update a cached one and report the update in the same total).
+REPORTED_TIME: dict[str, Callable[[Any], float]] = {
+    "DAQP": _stats_total,  # DAQP's setup_time (equality factorisation) + solve_time
+    "ECOS": _stats_total,  # ECOS's tsetup + tsolve
+    "SCS": _stats_total,  # SCS's setup + solve, converted from ms by cvxpy
+    "HIGHS": lambda st: st.solve_time,  # Highs.getRunTime()
+    "OSQP": lambda st: st.solve_time,  # OSQP's run_time: setup or update + solve + polish
+    "PIQP": lambda st: st.solve_time,  # PIQP's run_time (compute_timings): setup/update + solve
+    "QPALM": lambda st: st.solve_time,  # QPALM's run_time: setup + solve
+}
+# Not listed, timed around solve_via_data instead: CLARABEL (its solve_time adds the setup
+# of the cached solver's construction to every warm re-solve), PROXQP (cvxpy reads run_time,
+# which proxsuite reports in microseconds and only with compute_timings, which cvxpy's
+# interface does not pass on: it is 0).
 
 STATUS = {
     cp.OPTIMAL: Status.OPTIMAL,
@@ -127,9 +163,10 @@ class CvxpyBackend(Backend):
         super().__init__(name, profile, time_limit)
         self.solver = name.split("/", 1)[1]
         self.lq_form = "condensed" if self.solver in DENSE else "sparse"
+        self.warm_starts = self.solver not in COLD_ONLY
         self._model: _Model | None = None
         self._options = {**options(self.solver.lower(), profile, time_limit),
-                         **QUIET.get(self.solver, {})}
+                         **QUIET.get(self.solver, {}), **EXTRA.get(self.solver, {})}
 
     def _update(self, problem: qpsolvers.Problem) -> float:
         """Make the model current; returns the time spent rebuilding it (0 if reused)."""
@@ -139,28 +176,37 @@ class CvxpyBackend(Backend):
         t0 = time.perf_counter()
         self._model = _Model(problem)
         self._model.set_values(problem)
-        self._model.prob.get_problem_data(self.solver)  # compile once; solves reuse it
+        self._model.prob.get_problem_data(self.solver, solver_opts=self._options)  # compile once
         return time.perf_counter() - t0
+
+    def _run(self, warm: bool) -> tuple[float, float]:
+        """cvxpy's solve, step by step: (get_problem_data time, solve_via_data time)."""
+        prob = self._model.prob
+        t0 = time.perf_counter()
+        data, chain, inverse = prob.get_problem_data(self.solver, solver_opts=self._options)
+        t1 = time.perf_counter()
+        solution = chain.solve_via_data(prob, data, warm, False, dict(self._options))
+        t2 = time.perf_counter()
+        prob.unpack_results(solution, chain, inverse)
+        return t1 - t0, t2 - t1
 
     def solve(self, problem: qpsolvers.Problem, warm: WarmStart | None) -> RawSolution:
         build_time = self._update(problem)
         model = self._model
         if warm is not None:
             model.x.value = warm.x
-        t0 = time.perf_counter()
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # cvxpy warns on inaccurate solutions
-                model.prob.solve(solver=self.solver, warm_start=warm is not None,
-                                 verbose=False, **self._options)
+                data_time, interface_time = self._run(warm is not None and self.warm_starts)
         except cp.error.SolverError as exc:
             return RawSolution(Status.ERROR, setup_time=build_time, message=f"SolverError: {exc}")
-        measured = time.perf_counter() - t0
         stats = model.prob.solver_stats
+        reported = REPORTED_TIME.get(self.solver)
         status = STATUS.get(model.prob.status, Status.ERROR)
         out = RawSolution(status, iterations=stats.num_iters,
-                          setup_time=build_time + (stats.setup_time or 0.0),
-                          solve_time=stats.solve_time if stats.solve_time else measured,
+                          setup_time=build_time + data_time,
+                          solve_time=interface_time if reported is None else reported(stats),
                           message=str(model.prob.status),
                           extra={"rebuilt": build_time > 0})
         if status not in (Status.INFEASIBLE, Status.ERROR) and model.x.value is not None:

@@ -1,141 +1,83 @@
 """Accuracy profiles mapped onto each solver's own options, in the solver's own names.
 
-One function per solver, shared by every interface that reaches it (native, qpsolvers,
-cvxpy; CasADi wraps these dicts where its plugin forwards them), so "osqp at mid" means
-the same settings whichever layer calls OSQP. Following qpbenchmark's solver_settings:
-eps_abs bounds primal residual, dual residual and duality gap alike, eps_rel is their
-relative part (0 in the explicit profiles).
+One table per kind of setting, shared by every interface that reaches a solver (native,
+qpsolvers, cvxpy; CasADi wraps these dicts where its plugin forwards them), so "osqp at mid"
+means the same settings whichever layer calls OSQP.
 
-The "default" profile keeps each library's own defaults. Where an interface replaces them
-(cvxpy tightens OSQP to 1e-5 with polishing, SCS to 1e-5, ProxQP to 1e-8), the library
-defaults are passed back explicitly, so "default" is the same solver whatever the layer.
+The tables are qpbenchmark's (``qpbenchmark/solver_settings.py``, version 2.7.1, read for
+this mapping): ``EPS_ABS`` is its ``set_eps_abs``, ``EPS_REL`` its ``set_eps_rel`` (0 in the
+explicit profiles), ``TIME_LIMIT`` its ``set_time_limit``, and ``EXPLICIT`` the
+``set_param`` calls its test sets make for the explicit profiles (PIQP and ProxQP check the
+duality gap). A profile sets exactly these keys and nothing else; in particular ECOS gets
+only ``feastol`` (its ``abstol``/``reltol`` gap tolerances stay at ECOS's 1e-8, as in
+qpbenchmark) and OSQP polishes at no profile. Two additions, neither of which changes a
+qpbenchmark profile: ``TIME_LIMIT`` also covers Clarabel (a session's ``time_limit`` should
+reach every solver that has such an option), and a profile's ``max_iter`` (None in every
+built-in profile) goes to ``MAX_ITER``.
+
+``PINNED`` are library defaults passed explicitly in every profile because an interface
+replaces them: cvxpy sets OSQP to 1e-5 with polishing and 10 000 iterations, SCS to 1e-5,
+ProxQP to 1e-8 and QPALM to 1e-8 / 1e-9; qpsolvers and the native APIs leave the library
+defaults, which is what qpbenchmark runs. The "default" profile is then the library's own
+defaults whatever the layer.
 """
 from __future__ import annotations
 
-from typing import Any, Callable
+from typing import Any
 
 from ..types import Profile
 
 Options = dict[str, Any]
 
-
-def _explicit(profile: Profile) -> bool:
-    return profile.eps_abs is not None
-
-
-def osqp(profile: Profile, time_limit: float | None) -> Options:
-    """OSQP 1.x: ADMM; polishing (one KKT solve on the guessed active set) at mid and high."""
-    if _explicit(profile):
-        opts = {"eps_abs": profile.eps_abs, "eps_rel": profile.eps_rel,
-                "polishing": profile.tol < 1e-3, "max_iter": profile.max_iter or 4000}
-    else:  # OSQP's defaults, pinned against cvxpy's overrides
-        opts = {"eps_abs": 1e-3, "eps_rel": 1e-3, "polishing": False, "max_iter": 4000}
-    if time_limit is not None:
-        opts["time_limit"] = time_limit
-    return opts
-
-
-def scs(profile: Profile, time_limit: float | None) -> Options:
-    if _explicit(profile):
-        opts = {"eps_abs": profile.eps_abs, "eps_rel": profile.eps_rel}
-    else:  # SCS 3 defaults, pinned against cvxpy's 1e-5
-        opts = {"eps_abs": 1e-4, "eps_rel": 1e-4}
-    opts["max_iters"] = profile.max_iter or 100_000
-    if time_limit is not None:
-        opts["time_limit_secs"] = time_limit
-    return opts
-
-
-def proxqp(profile: Profile, time_limit: float | None) -> Options:
-    """ProxQP checks the duality gap only when asked (check_duality_gap)."""
-    if _explicit(profile):
-        opts = {"eps_abs": profile.eps_abs, "eps_rel": profile.eps_rel,
-                "check_duality_gap": True, "eps_duality_gap_abs": profile.eps_abs,
-                "eps_duality_gap_rel": profile.eps_rel}
-    else:  # proxsuite defaults, pinned against cvxpy's 1e-8
-        opts = {"eps_abs": 1e-5, "eps_rel": 0.0}
-    opts["max_iter"] = profile.max_iter or 10_000
-    return opts  # no time-limit option
-
-
-def piqp(profile: Profile, time_limit: float | None) -> Options:
-    opts: Options = {}
-    if _explicit(profile):
-        opts = {"eps_abs": profile.eps_abs, "eps_rel": profile.eps_rel,
-                "check_duality_gap": True, "eps_duality_gap_abs": profile.eps_abs,
-                "eps_duality_gap_rel": profile.eps_rel}
-    if profile.max_iter:
-        opts["max_iter"] = profile.max_iter
-    return opts  # no time-limit option
-
-
-def clarabel(profile: Profile, time_limit: float | None) -> Options:
-    opts: Options = {}
-    if _explicit(profile):
-        opts = {"tol_feas": profile.eps_abs, "tol_gap_abs": profile.eps_abs,
-                "tol_gap_rel": profile.eps_rel}
-    if profile.max_iter:
-        opts["max_iter"] = profile.max_iter
-    if time_limit is not None:
-        opts["time_limit"] = time_limit
-    return opts
-
-
-def ecos(profile: Profile, time_limit: float | None) -> Options:
-    opts: Options = {}
-    if _explicit(profile):
-        opts = {"feastol": profile.eps_abs, "abstol": profile.eps_abs,
-                "reltol": profile.eps_rel or profile.eps_abs}  # ECOS rejects reltol = 0
-    if profile.max_iter:
-        opts["max_iters"] = profile.max_iter
-    return opts  # no time-limit option
-
-
-def highs(profile: Profile, time_limit: float | None) -> Options:
-    """HiGHS keeps primal feasibility rather than converging to it: its primal tolerance
-    hardly matters for QPs (qpbenchmark's note, HiGHS issue 996)."""
-    opts: Options = {}
-    if _explicit(profile):
-        opts = {"primal_feasibility_tolerance": profile.eps_abs,
-                "dual_feasibility_tolerance": profile.eps_abs}
-    if time_limit is not None:
-        opts["time_limit"] = time_limit
-    return opts
-
-
-def qpalm(profile: Profile, time_limit: float | None) -> Options:
-    opts: Options = {}
-    if _explicit(profile):
-        opts = {"eps_abs": profile.eps_abs, "eps_rel": profile.eps_rel}
-    if profile.max_iter:
-        opts["max_iter"] = profile.max_iter
-    if time_limit is not None:
-        opts["time_limit"] = time_limit
-    return opts
-
-
-def daqp(profile: Profile, time_limit: float | None) -> Options:
-    """Dual active set: exact up to these feasibility tolerances."""
-    opts: Options = {}
-    if _explicit(profile):
-        opts = {"primal_tol": profile.eps_abs, "dual_tol": profile.eps_abs}
-    if profile.max_iter:
-        opts["iter_limit"] = profile.max_iter
-    return opts
-
-
-def quadprog(profile: Profile, time_limit: float | None) -> Options:
-    """Goldfarb-Idnani dual active set, exact in floating point: no options."""
-    return {}
-
-
-SOLVER_OPTIONS: dict[str, Callable[[Profile, "float | None"], Options]] = {
-    "clarabel": clarabel, "daqp": daqp, "ecos": ecos, "highs": highs, "osqp": osqp,
-    "piqp": piqp, "proxqp": proxqp, "qpalm": qpalm, "quadprog": quadprog, "scs": scs,
+EPS_ABS: dict[str, tuple[str, ...]] = {
+    "clarabel": ("tol_feas", "tol_gap_abs"),
+    "daqp": ("dual_tol", "primal_tol"),
+    "ecos": ("feastol",),
+    # HiGHS keeps primal feasibility rather than converging to it: its primal tolerance
+    # hardly matters for QPs (qpbenchmark's note, HiGHS issue 996).
+    "highs": ("dual_feasibility_tolerance", "primal_feasibility_tolerance"),
+    "osqp": ("eps_abs",),
+    "piqp": ("eps_abs", "eps_duality_gap_abs"),
+    "proxqp": ("eps_abs", "eps_duality_gap_abs"),
+    "qpalm": ("eps_abs",),
+    "scs": ("eps_abs",),
+}
+EPS_REL: dict[str, tuple[str, ...]] = {
+    "clarabel": ("tol_gap_rel",),
+    "osqp": ("eps_rel",),
+    "piqp": ("eps_duality_gap_rel", "eps_rel"),
+    "proxqp": ("eps_duality_gap_rel", "eps_rel"),
+    "qpalm": ("eps_rel",),
+    "scs": ("eps_rel",),
+}
+EXPLICIT: dict[str, Options] = {"piqp": {"check_duality_gap": True},
+                                "proxqp": {"check_duality_gap": True}}
+TIME_LIMIT = {"clarabel": "time_limit", "highs": "time_limit", "osqp": "time_limit",
+              "qpalm": "time_limit", "scs": "time_limit_secs"}
+MAX_ITER = {"clarabel": "max_iter", "daqp": "iter_limit", "ecos": "max_iters",
+            "osqp": "max_iter", "piqp": "max_iter", "proxqp": "max_iter", "qpalm": "max_iter",
+            "scs": "max_iters"}
+PINNED: dict[str, Options] = {  # library defaults (OSQP 1.1, SCS 3.2, proxsuite 0.8, QPALM 1.3)
+    "osqp": {"eps_abs": 1e-3, "eps_rel": 1e-3, "polishing": False, "max_iter": 4000},
+    "scs": {"eps_abs": 1e-4, "eps_rel": 1e-4, "max_iters": 100_000},
+    "proxqp": {"eps_abs": 1e-5, "eps_rel": 0.0, "max_iter": 10_000},
+    "qpalm": {"eps_abs": 1e-4, "eps_rel": 1e-4, "eps_prim_inf": 1e-5, "eps_dual_inf": 1e-5},
 }
 
 
 def options(solver: str, profile: Profile, time_limit: float | None = None) -> Options:
-    """Options for ``solver`` (lowercase library name) at ``profile``; {} if unknown."""
-    fn = SOLVER_OPTIONS.get(solver.lower())
-    return fn(profile, time_limit) if fn else {}
+    """Options for ``solver`` (library name, any case) at ``profile``; {} if unknown.
+
+    quadprog has no options (Goldfarb-Idnani, exact in floating point).
+    """
+    s = solver.lower()
+    opts = dict(PINNED.get(s, {}))
+    if profile.eps_abs is not None:
+        opts.update(dict.fromkeys(EPS_ABS.get(s, ()), profile.eps_abs))
+        opts.update(dict.fromkeys(EPS_REL.get(s, ()), profile.eps_rel or 0.0))
+        opts.update(EXPLICIT.get(s, {}))
+    if profile.max_iter and s in MAX_ITER:
+        opts[MAX_ITER[s]] = profile.max_iter
+    if time_limit is not None and s in TIME_LIMIT:
+        opts[TIME_LIMIT[s]] = time_limit
+    return opts

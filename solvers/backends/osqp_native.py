@@ -1,13 +1,12 @@
 """OSQP through its own API: one solver object per session, updated in place.
 
 New vectors only: ``update(q, l, u)``, no refactorisation. Same sparsity, new values:
-``update(Px, Ax)``, a numeric refactorisation. Anything else: a new ``setup``. OSQP keeps
-its previous iterate; the session passes the previous solution explicitly (``warm_start``),
-and a cold start resets it to zero.
+``update(Px, Ax)``, a numeric refactorisation. Anything else: a new ``setup``
+(``native.NativeBackend`` picks the path). OSQP keeps its previous iterate; the session
+passes the previous solution explicitly (``warm_start``), and a cold start resets it to
+zero. ``solve_time`` is OSQP's ``run_time``: setup or update, solve and polish of this call.
 """
 from __future__ import annotations
-
-import time
 
 import numpy as np
 import osqp
@@ -15,9 +14,9 @@ import qpsolvers
 import scipy.sparse as sp
 
 from ..types import Status
-from . import (Backend, Conversions, RawSolution, WarmStart, as_csc, bounds, has_box,
-               same_pattern)
-from .options import osqp as osqp_options
+from . import Conversions, RawSolution, WarmStart, as_csc, bounds, has_box
+from .native import Form, NativeBackend, Run, concat, identity_rows, stack
+from .options import options
 
 _S = osqp.SolverStatus
 STATUS = {
@@ -36,83 +35,57 @@ def osqp_form(problem: qpsolvers.Problem, conv: Conversions) -> tuple[sp.csc_mat
     """(triu P, [G; A; I], l, u): OSQP's l <= Ax <= u form, identity rows for the box."""
     n = problem.q.shape[0]
     P = conv.get("P", problem.P, lambda M: sp.triu(as_csc(M), format="csc"))
-    blocks, lo, hi = [], [], []
-    if problem.G is not None:
-        blocks.append(conv.get("G", problem.G, as_csc))
-        lo.append(np.full(problem.h.shape, -np.inf))
-        hi.append(problem.h)
-    if problem.A is not None:
-        blocks.append(conv.get("A", problem.A, as_csc))
-        lo.append(problem.b)
-        hi.append(problem.b)
+    G = conv.get("G", problem.G, as_csc)
+    A = conv.get("A", problem.A, as_csc)
     box = has_box(problem)
-    if box:
-        lb, ub = bounds(problem)
-        lo.append(lb)
-        hi.append(ub)
-    A = conv.get("stack", (*blocks, box, n), lambda _: _stack(blocks, box, n))
-    empty = np.zeros(0)
-    return P, A, np.concatenate(lo) if lo else empty, np.concatenate(hi) if hi else empty
+    lb, ub = bounds(problem) if box else (None, None)
+    M = conv.get("stack", (G, A, box, n), lambda _: stack([G, A, *identity_rows(box, n)], n))
+    lo = concat([None if G is None else np.full(problem.h.shape, -np.inf), problem.b, lb])
+    hi = concat([problem.h, problem.b, ub])
+    return P, M, lo, hi
 
 
-def _stack(blocks: list[sp.csc_matrix], box: bool, n: int) -> sp.csc_matrix:
-    blocks = blocks + [sp.identity(n, format="csc")] if box else blocks
-    return sp.vstack(blocks, format="csc") if blocks else sp.csc_matrix((0, n))
-
-
-class OsqpBackend(Backend):
+class OsqpBackend(NativeBackend):
     """Native OSQP with setup reuse and warm starts."""
 
     warm_starts = True
+    STATUS = STATUS
 
-    def __init__(self, name, profile, time_limit=None):
-        super().__init__(name, profile, time_limit)
-        self._conv = Conversions()
-        self._solver: osqp.OSQP | None = None
-        self._data: tuple[sp.csc_matrix, sp.csc_matrix] | None = None
-
-    def _update(self, P: sp.csc_matrix, A: sp.csc_matrix, q, l, u) -> str:
-        """Bring the solver to the new data the cheapest valid way; returns which way."""
-        if self._solver is not None and self._data is not None:
-            P0, A0 = self._data
-            if P is P0 and A is A0:
-                self._solver.update(q=q, l=l, u=u)
-                return "vectors"
-            if same_pattern(P, P0) and same_pattern(A, A0):
-                self._solver.update(q=q, l=l, u=u, Px=P.data, Ax=A.data)
-                self._data = (P, A)
-                return "values"
-        self._solver = osqp.OSQP()
-        self._solver.setup(P, q, A, l, u, verbose=False,
-                           **osqp_options(self.profile, self.time_limit))
-        self._data = (P, A)
-        return "setup"
-
-    def solve(self, problem: qpsolvers.Problem, warm: WarmStart | None) -> RawSolution:
-        t0 = time.perf_counter()
+    def _form(self, problem: qpsolvers.Problem) -> Form:
         P, A, l, u = osqp_form(problem, self._conv)
-        how = self._update(P, A, problem.q, l, u)
-        solver = self._solver
+        return Form(None, (P, A), (problem, l, u))
+
+    def _setup(self, form: Form) -> osqp.OSQP:
+        (P, A), (problem, l, u) = form.mats, form.data
+        solver = osqp.OSQP()
+        solver.setup(P, problem.q, A, l, u, verbose=False,
+                     **options("osqp", self.profile, self.time_limit))
+        return solver
+
+    def _update(self, form: Form, values: bool, warm: WarmStart | None) -> None:
+        (P, A), (problem, l, u) = form.mats, form.data
+        matrices = dict(Px=P.data, Ax=A.data) if values else {}
+        self._solver.update(q=problem.q, l=l, u=u, **matrices)
+
+    def _run(self, form: Form, warm: WarmStart | None) -> Run:
+        problem, m = form.data[0], form.mats[1].shape[0]
         if warm is None:
-            solver.warm_start(x=np.zeros(problem.q.shape[0]), y=np.zeros(A.shape[0]))
+            self._solver.warm_start(x=np.zeros(problem.q.shape[0]), y=np.zeros(m))
         else:
-            solver.warm_start(x=warm.x, y=_stack_duals(problem, warm, A.shape[0]))
-        setup_time = time.perf_counter() - t0
-        res = solver.solve(raise_error=False)
-        info = res.info
-        status = STATUS.get(info.status_val, Status.ERROR)
-        out = RawSolution(status, iterations=int(info.iter), setup_time=setup_time,
-                          solve_time=info.solve_time + info.polish_time,
-                          message=info.status, extra={"update": how, "polish": info.status_polish})
-        if status in (Status.OPTIMAL, Status.INACCURATE, Status.MAX_ITER, Status.TIME_LIMIT):
-            m = problem.G.shape[0] if problem.G is not None else 0
-            p = problem.A.shape[0] if problem.A is not None else 0
-            lam = np.array(res.y)  # rows [G; A; I]
-            out.x = np.array(res.x)
-            out.z = lam[:m] if problem.G is not None else None
-            out.y = lam[m : m + p] if problem.A is not None else None
-            out.z_box = lam[m + p :] if has_box(problem) else None
-        return out
+            self._solver.warm_start(x=warm.x, y=_stack_duals(problem, warm, m))
+        self._result = self._solver.solve(raise_error=False)
+        info = self._result.info
+        return Run(info.status_val, int(info.iter), info.run_time, info.status,
+                   {"polish": info.status_polish})
+
+    def _unpack(self, problem: qpsolvers.Problem, form: Form, out: RawSolution) -> None:
+        m = problem.G.shape[0] if problem.G is not None else 0
+        p = problem.A.shape[0] if problem.A is not None else 0
+        lam = np.array(self._result.y)  # rows [G; A; I]
+        out.x = np.array(self._result.x)
+        out.z = lam[:m] if problem.G is not None else None
+        out.y = lam[m : m + p] if problem.A is not None else None
+        out.z_box = lam[m + p :] if has_box(problem) else None
 
 
 def _stack_duals(problem: qpsolvers.Problem, warm: WarmStart, m: int) -> np.ndarray:
@@ -124,9 +97,9 @@ def _stack_duals(problem: qpsolvers.Problem, warm: WarmStart, m: int) -> np.ndar
         parts.append(warm.y if warm.y is not None else np.zeros(problem.A.shape[0]))
     if has_box(problem):
         parts.append(warm.z_box if warm.z_box is not None else np.zeros(problem.q.shape[0]))
-    y = np.concatenate(parts) if parts else np.zeros(0)
+    y = concat(parts)
     return y if y.shape == (m,) else np.zeros(m)
 
 
-def backends() -> dict[str, type[Backend]]:
+def backends() -> dict[str, type[NativeBackend]]:
     return {"osqp": OsqpBackend}

@@ -1,7 +1,8 @@
 """Every solver qpsolvers finds here, called through ``qpsolvers.solve_problem``.
 
-qpsolvers keeps no solver object between calls, so each solve is a full setup (its
-``build_time`` is our ``setup_time``); what a session still saves is our side of the
+qpsolvers keeps no solver object between calls, so each solve is a full setup, which
+``solve_time`` includes (see ``REPORTED_TIME``); ``setup_time`` is the conversions outside
+the solver, ours and qpsolvers'. What a session still saves is our side of the
 conversion: dense or CSC copies of the matrices are made once per matrix object. Dense
 solvers get dense matrices (and the condensed form of LQ problems), sparse ones CSC.
 qpsolvers may return an ``x`` with ``found=False``; such a point is kept for inspection
@@ -32,14 +33,21 @@ def _info(ex: dict) -> Any:
     return ex.get("info")
 
 
-# Solver-reported solve time (s) and iteration count, read from qpsolvers' extras. (Not
-# Clarabel's: its solve_time includes its setup.) Others: qpsolvers' own measurement.
+# The solver's own total for the call, in seconds, read from qpsolvers' extras: qpsolvers
+# sets up a new solver object per call, so that is setup + solve (+ polish). Others (daqp,
+# highs, quadprog) report none here: qpsolvers' own clock around the library's solve call
+# is used, which for daqp and quadprog (one-call APIs) includes their setup, and for HiGHS
+# the run() after passModel. ``extras`` keys as in qpsolvers 4.13.
 REPORTED_TIME: dict[str, Callable[[dict], float]] = {
-    "ecos": lambda ex: ex["timing"]["tsolve"],
-    "osqp": lambda ex: _info(ex).solve_time + _info(ex).polish_time,
-    "qpalm": lambda ex: _info(ex).solve_time,
-    "scs": lambda ex: ex["solve_time"] * 1e-3,  # SCS reports milliseconds
+    "clarabel": lambda ex: ex["solve_time"],  # a fresh solver: its setup + solve timers
+    "ecos": lambda ex: ex["timing"]["tsetup"] + ex["timing"]["tsolve"],
+    "osqp": lambda ex: _info(ex).run_time,
+    "piqp": lambda ex: _info(ex).run_time,  # with compute_timings (EXTRA)
+    "proxqp": lambda ex: _info(ex).run_time * 1e-6,  # microseconds, with compute_timings
+    "qpalm": lambda ex: _info(ex).run_time,
+    "scs": lambda ex: (ex["setup_time"] + ex["solve_time"]) * 1e-3,  # SCS reports milliseconds
 }
+EXTRA = {"piqp": {"compute_timings": True}, "proxqp": {"compute_timings": True}}
 ITERATIONS: dict[str, Callable[[dict], int]] = {
     "ecos": lambda ex: ex["iter"],
     "osqp": lambda ex: _info(ex).iter,
@@ -69,7 +77,8 @@ class QpsolversBackend(Backend):
         self.dense = self.solver in DENSE_SOLVERS
         self.lq_form = "condensed" if self.dense else "sparse"
         self._conv = Conversions()
-        self._options = {**options(self.solver, profile, time_limit), **QUIET.get(self.solver, {})}
+        self._options = {**options(self.solver, profile, time_limit), **QUIET.get(self.solver, {}),
+                         **EXTRA.get(self.solver, {})}
 
     def _convert(self, problem: qpsolvers.Problem) -> qpsolvers.Problem | FiniteForm:
         convert = as_dense if self.dense else as_csc
@@ -94,8 +103,11 @@ class QpsolversBackend(Backend):
         ex = sol.extras or {}
         x = None if sol.x is None else np.asarray(sol.x, dtype=float)
         status = classify(bool(sol.found), x, _status_text(ex))
-        out = RawSolution(status, x=x, setup_time=convert_time + (sol.build_time or 0.0),
-                          solve_time=_reported(REPORTED_TIME, self.solver, ex, sol.solve_time),
+        # qpsolvers' build + solve window minus the solver's own total: its conversions
+        solve_time = _reported(REPORTED_TIME, self.solver, ex, sol.solve_time)
+        window = (sol.build_time or 0.0) + (sol.solve_time or 0.0)
+        out = RawSolution(status, x=x, setup_time=convert_time + max(0.0, window - solve_time),
+                          solve_time=solve_time,
                           iterations=_reported(ITERATIONS, self.solver, ex, None),
                           message=_status_text(ex) or ("found" if sol.found else "not found"))
         if status is Status.INFEASIBLE:

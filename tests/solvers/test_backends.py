@@ -16,13 +16,15 @@ QP_BACKENDS = [b for b in available_backends() if b != "riccati"]
 # here on kkt_qp problems: they must return a point they call optimal, and success() must
 # never accept a wrong one, but they need not pass success().
 LOOSE = {
-    "qpsolvers/ecos": "dual residual ~1e-3 with feastol = abstol = 1e-6",
-    "cvxpy/ECOS": "dual residual ~1e-3 with feastol = abstol = 1e-6",
+    # qpbenchmark's mapping sets ECOS's feastol only: ECOS bounds the residuals of its own
+    # SOCP reformulation, not the QP's dual residual
+    "qpsolvers/ecos": "dual residual ~1e-4 with feastol = 1e-6",
+    "cvxpy/ECOS": "dual residual ~1e-4 with feastol = 1e-6",
     "qpsolvers/highs": "duality gap ~2e-6: no gap tolerance, dual one at 1e-6",
     "cvxpy/HIGHS": "duality gap ~2e-6: no gap tolerance, dual one at 1e-6",
     "casadi/highs": "duality gap ~2e-6: no gap tolerance, dual one at 1e-6",
-    "qpsolvers/qpalm": "duality gap ~1e-6: QPALM has no gap criterion",
-    "cvxpy/QPALM": "duality gap ~1e-6: QPALM has no gap criterion",
+    "qpsolvers/qpalm": "duality gap ~2e-7, up to ~2e-6: QPALM has no gap criterion",
+    "cvxpy/QPALM": "duality gap ~2e-6 on seed 0: QPALM has no gap criterion",
     "casadi/proxqp": "duality gap ~5e-6: CasADi forwards no duality-gap options to ProxQP",
     "casadi/superscs": "dual residual ~5e-5: SCS-type relative stopping rule",
     "casadi/qrqp": "returns infeasible points it calls optimal on some of these QPs",
