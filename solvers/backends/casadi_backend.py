@@ -5,7 +5,11 @@ A conic function is built for the sparsity of H and of the stacked constraint ma
 extra. Some plugins crash the whole process on some inputs (hpipm without its structure
 options segfaults), so which plugins work here is probed once per process in a
 subprocess, on a small QP with a known solution, and only those that solve it are listed.
-hpipm gets the single-stage structure (N = 0) a generic QP needs.
+hpipm gets the single-stage structure (N = 0) a generic QP needs. ``solve_time`` is
+CasADi's ``t_wall_solver`` where it is nonzero, else our clock around the conic call
+(osqp and superscs report 0, qrqp no stats); ``setup_time`` the conversions and, for a new
+sparsity, the conic function's construction. Why superscs and hpipm are slow here: see
+``DENSE`` and ``_plugin_options``.
 """
 from __future__ import annotations
 
@@ -52,19 +56,33 @@ def _plugin_options(plugin: str, p: Profile, time_limit: float | None, n: int, m
         if p.max_iter:
             opts["max_iter"] = p.max_iter
         return opts
-    if plugin == "hpipm":  # generic QP: one stage holding every variable and constraint
+    # hpipm, generic QP: one stage holding every variable and constraint, so HPIPM runs as a
+    # dense IPM on that stage (its Riccati recursion over stages, its speed on OCPs, is not
+    # used; the condensed form keeps that stage small). "robust" is the only mode that met
+    # mid on the one-quad N = 20 LQ tracking QP with input limits (speed and balance stopped
+    # at gap 1e-6..2e-4); at high, HPIPM runs to iter_max (gap 3e-16, yet its complementarity
+    # test is not met), so high costs 100 iterations: 0.1-0.3 s there against 0.02 s at mid.
+    if plugin == "hpipm":
         opts = {"N": 0, "nx": [n], "nu": [0], "ng": [m]}
         if tol is not None:
             opts["hpipm"] = {"mode": "robust", "iter_max": p.max_iter or 100, "res_g_max": tol,
                              "res_b_max": tol, "res_d_max": tol, "res_m_max": tol}
         return opts
-    if plugin == "superscs":
+    if plugin == "superscs":  # eps: SuperSCS's (relative) tolerance; no iteration count comes back
         return {"superscs": {"verbose": 0, **({"eps": tol} if tol is not None else {})}}
     raise ValueError(f"no options known for CasADi plugin {plugin!r}")
 
 
 CANDIDATES = ("daqp", "highs", "hpipm", "ipqp", "osqp", "proxqp", "qpoases", "qrqp", "superscs")
-DENSE = {"daqp", "hpipm", "qpoases"}  # get the condensed form of LQ problems
+# Plugins given the condensed form of LQ problems: the dense solvers, and superscs. CasADi's
+# superscs plugin is a first-order conic method on an SOCP reformulation; on the condensed
+# form it was 3-13x faster than on the sparse one on LQ tracking QPs at N = 20, mid profile
+# (measured here: one quad free 0.76 s vs 5.4 s, one quad with input limits 0.61 s vs 6.9 s,
+# two quads with input limits 4.4 s vs 12 s; cost errors 1e-8..1e-12 condensed vs 2e-6..4e-5
+# sparse). One case went the other way: one quad, free, started 0.05 from the reference:
+# condensed stopped at a point with dual residual 3.7 and cost error 0.28 that it called
+# optimal (success() rejects it), sparse reached 3e-5 in 6.8 s.
+DENSE = {"daqp", "hpipm", "qpoases", "superscs"}
 
 
 def _dm(M: Any) -> ca.DM:
