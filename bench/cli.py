@@ -95,8 +95,10 @@ def _print_single(row: dict) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    import dataclasses
+
     from bench.runner import run_sweep, summary_table
-    from bench.suites import DEFAULT_TIME_LIMIT, SKIP_AFTER_TIMEOUTS
+    from bench.suites import skip_after_timeouts
 
     try:
         specs = _specs(args)
@@ -107,20 +109,21 @@ def cmd_run(args: argparse.Namespace) -> int:
         print("cablebench run: the selection is empty (nothing registered matches)", file=sys.stderr)
         return 2
     out = Path(args.out) if args.out else _default_out(args)
-    limit = args.time_limit
-    if limit is None and (args.suite or "default") in ("default", "baseline") and not (args.scenario or args.controller):
-        limit = DEFAULT_TIME_LIMIT  # the quick suites stay quick; thesis/full and ad-hoc runs are unlimited
-    if limit is not None and limit <= 0:
-        limit = None
-    isolate = args.isolate if args.isolate is not None else limit is not None
-    quick = (args.suite or "default") in ("default",) and not (args.scenario or args.controller)
-    skip_after = args.skip_after_timeouts if args.skip_after_timeouts is not None else \
-        (SKIP_AFTER_TIMEOUTS if quick else None)
+    if args.time_limit is not None:  # overrides the suites' per-run limits; 0: none
+        if args.time_limit < 0:
+            print("cablebench run: --time-limit must be >= 0 seconds (0: no limit)", file=sys.stderr)
+            return 2
+        specs = [dataclasses.replace(s, time_limit=args.time_limit or None) for s in specs]
+    limits = sorted({s.time_limit for s in specs if s.time_limit is not None})
+    isolate = args.isolate if args.isolate is not None else bool(limits)
+    named = args.suite or (None if (args.scenario or args.controller) else "default")
+    skip_after = args.skip_after_timeouts if args.skip_after_timeouts is not None else skip_after_timeouts(named)
     print(f"cablebench run: {len(specs)} runs -> {out} (executor {args.executor}"
           + (" in an isolated worker process" if isolate and args.executor == "serial" else "")
-          + (f", time limit {limit:g} s per run" if limit else "") + ")", file=sys.stderr)
+          + (f", time limit {' / '.join(f'{v:g}' for v in limits)} s per run" if limits else "") + ")",
+          file=sys.stderr)
     res = run_sweep(specs, out, executor=args.executor, workers=args.workers, scheduler=args.scheduler,
-                    time_limit=limit, progress=not args.quiet, rerun=args.rerun, rerun_failed=args.rerun_failed,
+                    time_limit=None, progress=not args.quiet, rerun=args.rerun, rerun_failed=args.rerun_failed,
                     keep_traces=not args.no_traces, isolate=isolate, skip_after_timeouts=skip_after or None)
     df = res.table()
     if len(specs) == 1 and len(df):
@@ -193,12 +196,14 @@ def cmd_export(args: argparse.Namespace) -> int:
     summary = export(out, run_dir=source, scenario=args.scenario, controller=args.controller,
                      backend=args.backend, n_steps=args.steps, every=args.every, per_run=args.per_run,
                      max_runs=args.max_runs, compare=args.compare, profile=args.settings,
-                     qpbenchmark=args.qpbenchmark)
+                     qpbenchmark=args.qpbenchmark, classes=not args.no_classes)
     print(summary)
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from bench.suites import SUITES
+
     parser = argparse.ArgumentParser(prog="cablebench", description=__doc__)
     parser.add_argument("--version", action="version", version=f"cablebench {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -210,7 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="run a suite or a selection of scenarios x controllers x backends",
                        description="Without arguments: the default suite. Values may be repeated or "
                                    "comma-separated. Rerunning into the same --out completes only missing runs.")
-    p.add_argument("--suite", choices=["default", "thesis", "full", "baseline"],
+    p.add_argument("--suite", choices=list(SUITES),
                    help="named suite (default when nothing is selected)")
     p.add_argument("--scenario", action="append", help="scenario name(s)")
     p.add_argument("--controller", action="append", help="controller name(s)")
@@ -229,12 +234,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="serial (timing-clean, default), local worker processes, or Dask")
     p.add_argument("--workers", type=int, help="worker processes (processes executor / Dask LocalCluster)")
     p.add_argument("--scheduler", help="address of an existing Dask scheduler (implies --executor dask)")
-    p.add_argument("--time-limit", type=float, help="seconds per run (default and baseline suites: 15; 0: none)")
+    p.add_argument("--time-limit", type=float,
+                   help="seconds per run, overriding the suite's (default suite: 10, backend sweep 5; baseline: 15; "
+                        "mpc: 0.25 s per planned step; ad-hoc runs: none); 0: no limit")
     p.add_argument("--isolate", action=argparse.BooleanOptionalAction, default=None,
                    help="serial runs in a worker process killed at the hard deadline (1.5 x limit + 10 s); "
                         "default: on when a time limit is set")
     p.add_argument("--skip-after-timeouts", type=int, metavar="K",
-                   help="skip a backend's remaining runs once it timed out K times (default suite: 2; 0: never)")
+                   help="skip a backend's remaining runs once it timed out K times (default suite: 2; mpc: 1; "
+                        "0: never)")
     p.add_argument("--rerun", action="store_true", help="run every spec again, even if stored")
     p.add_argument("--rerun-failed", action="store_true", help="run stored runs that did not complete again")
     p.add_argument("--no-traces", action="store_true", help="do not store per-step traces")
@@ -269,6 +277,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="solve every exported QP with the suite's qpsolvers/* backends and report success rates")
     p.add_argument("--qpbenchmark", metavar="CMD",
                    help="qpbenchmark executable to run on the exported set and compare (implies --compare)")
+    p.add_argument("--no-classes", action="store_true",
+                   help="do not add one instance of every named problem class (LQ tracking, LMPC, game QPs)")
     p.set_defaults(func=cmd_export)
     return parser
 

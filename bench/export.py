@@ -7,7 +7,9 @@ captured at the solver-session layer (``solvers.backends.Session.solve``), so wh
 controller poses (a ``qpsolvers.Problem``, an ``LQData`` or a ``ParametricQP``) is written
 as the plain QP the backend received; every ``every``-th solve is kept, at most ``per_run``
 per run. Runs whose controllers solve no QP online (PD, LQR) contribute the LQ tracking
-QP of their scenario (``bench.suites.lq_tracking``) at states of their stored trace.
+QP of their scenario (``bench.suites.lq_tracking``) at states of their stored trace. One
+instance of every named problem class (``bench.suites.problem_classes``) is added unless
+``classes=False`` (``--no-classes``).
 
 Output directory::
 
@@ -30,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from bench.store import Store, atomic_write
-from bench.suites import RunSpec, build_specs, lq_tracking, solvers_api
+from bench.suites import RunSpec, build_specs, lq_tracking, problem_classes
 
 DENSE_MAX = 2000  # variables: the dense test set skips larger problems (memory of dense P, G, A)
 # (file, class, dense): qpbenchmark derives the class name from the file name
@@ -170,11 +172,9 @@ def _sizes(qp) -> dict:
 
 
 def _save(path: Path, qp) -> None:
-    save = solvers_api("save_problem")
-    if save is not None:
-        save(path, qp)
-    else:  # qpsolvers' own (dense) format
-        qp.save(str(path))
+    from solvers import save_problem
+
+    save_problem(path, qp)
 
 
 def _replay(spec: RunSpec, *, steps: int, every: int, per_run: int) -> list[dict]:
@@ -214,8 +214,11 @@ def _tracking_from_trace(store: Store | None, spec: RunSpec, row: dict | None, *
 
 def export(out: str | Path, *, run_dir: str | Path | None = None, scenario=None, controller=None, backend=None,
            n_steps: int = 100, every: int = 10, per_run: int = 5, max_runs: int = 20, compare: bool = False,
-           profile: str = "low", qpbenchmark: str | None = None, compare_backends: list[str] | None = None) -> str:
-    """Write the QP instances (see the module docstring); returns a printable summary."""
+           profile: str = "low", qpbenchmark: str | None = None, compare_backends: list[str] | None = None,
+           classes: bool = True) -> str:
+    """Write the QP instances (see the module docstring); returns a printable summary.
+    ``classes``: also write one instance of every named problem class
+    (``bench.suites.problem_classes``: LQ tracking, the LMPC's soft-bounded QP, the game's QPs)."""
     import pandas as pd
 
     out = Path(out)
@@ -261,6 +264,18 @@ def export(out: str | Path, *, run_dir: str | Path | None = None, scenario=None,
                              "problem_class": cls_name, "backend": g["backend"], "profile": g["profile"],
                              "solve_index": g["index"], "run_id": s.run_id, "controller_status": g["status"],
                              "controller_success": g["success"], **_sizes(g["qp"])})
+    n_classes = 0
+    if classes:
+        from problems.scenarios import get_scenario
+
+        for cname, c in problem_classes().items():
+            qp = _to_qp(c["builder"](get_scenario(c["scenario"]).build(), horizon=c["horizon"]))
+            name = _safe(f"{c['scenario']}__{cname}__none__class__00000")
+            _save(data / f"{name}.npz", qp)
+            manifest.append({"name": name, "scenario": c["scenario"], "controller": "", "problem_class": cname,
+                             "backend": "", "profile": "", "solve_index": 0, "run_id": "",
+                             "controller_status": "", "controller_success": None, **_sizes(qp)})
+            n_classes += 1
     from solvers.types import PROFILES
 
     tols = {QPBENCH_SETTINGS[k]: p.tol for k, p in PROFILES.items() if k in QPBENCH_SETTINGS}
@@ -275,7 +290,7 @@ def export(out: str | Path, *, run_dir: str | Path | None = None, scenario=None,
         atomic_write(out / fname, text)
     mdf = pd.DataFrame(manifest)
     atomic_write(out / "manifest.csv", lambda f: f.write(mdf.to_csv(index=False).encode()))
-    lines = [f"exported {len(manifest)} QPs from {len(chosen)} runs to {out} "
+    lines = [f"exported {len(manifest)} QPs from {len(chosen)} runs and {n_classes} problem classes to {out} "
              f"({n_fallback} runs without online QPs contributed LQ tracking QPs of their trace)",
              f"qpbenchmark test sets: {out / 'cablebench_qp.py'} (sparse solvers), "
              f"{out / 'cablebench_qp_dense.py'} (every solver, dense matrices)"]
@@ -290,12 +305,11 @@ def suite_success(out: str | Path, *, profile: str = "low", backends: list[str] 
     qpbenchmark also runs) at ``profile``; a DataFrame (problem, solver, success, status)."""
     import pandas as pd
 
-    load = solvers_api("load_problem")
-    solve = solvers_api("solve")
-    available = solvers_api("available_backends")
-    if load is None or solve is None:
-        raise RuntimeError("solvers.solve / solvers.load_problem are not available")
     import qpsolvers
+
+    from solvers import available_backends as available
+    from solvers import load_problem as load
+    from solvers import solve
 
     names = backends or [b for b in available() if b.startswith("qpsolvers/")]
     dense_only = {b for b in names if b.split("/", 1)[-1] not in qpsolvers.sparse_solvers}

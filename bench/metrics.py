@@ -9,6 +9,12 @@ from bench.sim import Trace
 from problems.scenarios import ScenarioInstance
 
 FAILED = {"inaccurate", "infeasible", "max_iter", "time_limit", "error"}
+# per-step ControlOutput.info entries (bench.sim keeps the numeric ones) -> row columns
+INFO_STATS = (("max_slack", "slack_max", np.max),  # largest soft-constraint slack of any plan (MPC)
+              ("plan_violation", "plan_violation_max", np.max),  # planned states beyond the bounds
+              ("n_active", "n_active_median", np.median),  # active constraints of the plan
+              ("n_active", "n_active_max", np.max),
+              ("fallback", "n_fallbacks", np.sum))  # steps that applied a fallback input
 
 
 def _stat(values: np.ndarray, fn) -> float:
@@ -59,4 +65,6 @@ def run_metrics(inst: ScenarioInstance, trace: Trace) -> dict:
     out["iterations_median"] = _stat(sv["iterations"], np.median)
     for f in ("primal_residual", "dual_residual", "duality_gap", "cost_error"):
         out[f"{f}_max"] = _stat(sv[f], np.max)
+    for key, col, fn in INFO_STATS:  # NaN when the controller does not report the entry
+        out[col] = _stat(trace.step_info[key], fn) if key in trace.step_info else float("nan")
     return out

@@ -290,23 +290,37 @@ def _problem_title(g) -> str:
 
 
 def comparison_table(g) -> str:
+    """One problem's runs, a row per backend: outcome, plant-level constraint satisfaction and
+    slack, per-step solve times, setup, overhead, iterations, worst residuals."""
     g = g.copy()
     g["_t"] = [_wall(r, "median") if not _is_nan(_wall(r, "median")) else math.inf for _, r in g.iterrows()]
     g["_ok"] = [succeeded(r) for _, r in g.iterrows()]
     g = g.sort_values(["_ok", "_t"], ascending=[False, True])
     rows = []
     for _, r in g.iterrows():
-        rows.append([r.get("backend") or "(default)", r.get("status"), _int(r.get("n_failures")),
+        failed = _int(r.get("n_failures"))
+        if not _is_nan(r.get("failure_statuses")) and r.get("failure_statuses"):
+            failed += f" ({r.get('failure_statuses')})"
+        rows.append([r.get("backend") or "(default)", r.get("status"), _steps(r), failed,
                      _f(r.get("rmse_x")), _f(r.get("rmse_y")), _f(r.get("rmse_z")),
+                     _e(r.get("max_state_violation")), _e(r.get("max_input_violation")), _e(r.get("slack_max")),
                      _ms(r.get("solve_time_median")), _ms(r.get("solve_time_p95")), _ms(r.get("solve_time_max")),
                      _ms(_wall(r, "median")), _ms(_wall(r, "max")),
                      _ms(r.get("setup_time")), _ms(r.get("overhead_median")), _f(r.get("iterations_median"), ".0f"),
                      _e(r.get("primal_residual_max")), _e(r.get("dual_residual_max")),
                      _e(r.get("duality_gap_max")), _e(r.get("cost_error_max"))])
-    return md_table(["backend", "status", "failed solves", "rmse x", "rmse y", "rmse z", "solve med (ms)",
-                     "p95 (ms)", "max (ms)", "wall med (ms)", "wall max (ms)", "setup (ms)", "overhead med (ms)",
-                     "iters med", "primal res",
-                     "dual res", "gap", "cost err"], rows)
+    return md_table(["backend", "status", "steps", "failed solves", "rmse x", "rmse y", "rmse z",
+                     "state viol", "input viol", "slack max", "solve med (ms)", "p95 (ms)", "max (ms)",
+                     "wall med (ms)", "wall max (ms)", "setup (ms)", "overhead med (ms)", "iters med",
+                     "primal res", "dual res", "gap", "cost err"], rows)
+
+
+def _steps(r) -> str:
+    """Steps run, and of how many planned when the run stopped early."""
+    n, planned = _int(r.get("n_steps")), r.get("n_steps_planned")
+    req = r.get("n_steps_requested")
+    target = req if not _is_nan(req) else planned
+    return n if _is_nan(target) or _int(target) == n else f"{n} of {_int(target)}"
 
 
 def refused(row) -> bool:
@@ -378,6 +392,46 @@ def sgm_table(groups, dt: float = 0.02) -> tuple[str, dict[str, float]]:
     return md_table(heads, rows), sgms[1]
 
 
+SINGLES_PER_FIGURE = 12  # single-backend problems gathered into one per-step figure
+
+
+def _solve_series(store: Store, row) -> np.ndarray | None:
+    tr = store.load_trace(row["run_id"])
+    if tr is not None and "solve_solve_time" in tr and np.isfinite(tr["solve_solve_time"]).any():
+        return tr["solve_solve_time"]
+    return None
+
+
+def _step_figures(groups, store: Store):
+    """(title, {label: per-step solve times}, file slug) of the per-step figures: one per
+    problem with two or more backends (backend sweeps first), then the single-backend
+    problems in figures of ``SINGLES_PER_FIGURE`` series labelled by problem."""
+    multi = sorted((g for g in groups if g["backend"].nunique() >= 2), key=lambda g: -g["backend"].nunique())
+    for g in multi:
+        series = {}
+        for _, r in g.iterrows():
+            v = _solve_series(store, r)
+            if v is not None:
+                series[r.get("backend") or "(default)"] = v
+        if series:
+            yield (_problem_title(g), series,
+                   _slug(*[g.iloc[0].get(k) for k in PROBLEM_KEYS]))
+    singles = {}
+    for g in groups:
+        if g["backend"].nunique() >= 2:
+            continue
+        for _, r in g.iterrows():
+            v = _solve_series(store, r)
+            if v is not None:
+                singles[f"{_problem_title(g)} [{r.get('backend') or 'default'}]"] = v
+    names = list(singles)
+    for i in range(0, len(names), SINGLES_PER_FIGURE):
+        part = names[i:i + SINGLES_PER_FIGURE]
+        n = i // SINGLES_PER_FIGURE + 1
+        yield (f"Problems run by one backend ({n} of {math.ceil(len(names) / SINGLES_PER_FIGURE)})",
+               {k: singles[k] for k in part}, f"single-backend-{n}")
+
+
 # ---- the report -----------------------------------------------------------------------------
 def write_report(run_dir: str | Path, out: str | Path | None = None, *, max_figures: int = 40) -> Path:
     from bench import plots
@@ -399,7 +453,9 @@ def write_report(run_dir: str | Path, out: str | Path | None = None, *, max_figu
         md.append("Run statuses: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())) +
                   f". Runs with failed solves: {int((df['n_failures'].fillna(0).astype(float) > 0).sum())}.\n")
         if "wall_time" in df:
-            md.append(f"Sum of run wall times: {df['wall_time'].astype(float).sum():.1f} s.\n")
+            cpu = (f" (CPU time of the runs' processes: {df['cpu_time'].astype(float).sum():.1f} s)"
+                   if "cpu_time" in df else "")
+            md.append(f"Sum of run wall times: {df['wall_time'].astype(float).sum():.1f} s{cpu}.\n")
 
     # environment
     md.append("## Environment\n")
@@ -427,7 +483,12 @@ def write_report(run_dir: str | Path, out: str | Path | None = None, *, max_figu
     # solver comparisons
     groups = problems(df)
     md.append("## Solver comparison per scenario\n")
-    md.append("Sorted by success, then median per-step wall time. *solve* is the time the solver reports "
+    md.append("Sorted by success, then median per-step wall time. *steps*: control steps run (of those "
+              "planned, when the run stopped early); *failed solves*: steps whose solve failed, by solve status; "
+              "*state viol* / *input viol*: the worst excursion of the plant trajectory beyond the scenario's "
+              "state bounds (m or rad) and of the applied rotor thrusts beyond their limits (N); *slack max*: "
+              "the largest soft-constraint slack any plan used (MPC; empty where the controller has none). "
+              "*solve* is the time the solver reports "
               "(as each backend reads it: a modelling layer can misreport it), *wall* the whole solve call the "
               "controller waits for (solver + modelling layer), *setup* the controller's one-off setup, "
               "*overhead* the median of wall minus solver time. Residuals and cost error are the worst over "
@@ -479,23 +540,15 @@ def write_report(run_dir: str | Path, out: str | Path | None = None, *, max_figu
     # per-step solve times
     md.append("## Per-step solve times\n")
     md.append("Left: solver time of every control step (log scale), so spikes show (legend up to 12 "
-              "backends; the right panel names them all); right: distribution per backend (box = quartiles, "
-              "whiskers 5-95 %, red dot = worst step). Backend sweeps first.\n")
+              "series; the right panel names them all); right: distribution per series (box = quartiles, "
+              "whiskers 5-95 %, red dot = worst step). One figure per problem run by several backends; the "
+              f"problems run by one backend only are gathered, {SINGLES_PER_FIGURE} to a figure.\n")
     n_fig = 0
-    for g in sorted(_comparable(groups), key=lambda g: -g["backend"].nunique()):  # backend sweeps first
+    for title, series, slug in _step_figures(_comparable(groups), store):
         if n_fig >= max_figures:
-            md.append(f"(further figures omitted: more than {max_figures} groups)\n")
+            md.append(f"(further figures omitted: more than {max_figures})\n")
             break
-        series = {}
-        for _, r in g.iterrows():
-            tr = store.load_trace(r["run_id"])
-            if tr is not None and "solve_solve_time" in tr and np.isfinite(tr["solve_solve_time"]).any():
-                series[r.get("backend") or "(default)"] = tr["solve_solve_time"]
-        if not series:
-            continue
-        title = _problem_title(g)
-        p = plots.solve_time_steps(series, fig_dir / f"steps_{_slug(*[g.iloc[0].get(k) for k in PROBLEM_KEYS])}.png",
-                                   title=title, budget=0.02)
+        p = plots.solve_time_steps(series, fig_dir / f"steps_{slug}.png", title=title, budget=0.02)
         md.append(f"### {title}\n\n![steps](fig/{p.name})\n")
         n_fig += 1
     if n_fig == 0:

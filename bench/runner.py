@@ -12,7 +12,7 @@ single solve that never returns (a time limit in-process is cooperative).
 ``processes``: a pool of ``workers`` fresh (spawned) worker processes with the BLAS/OpenMP
 thread variables set to 1 (as Dask's nanny does), one run at a time each. A worker that
 dies (segfault, os._exit, out of memory) is replaced and its run recorded as "crashed"; one
-that overruns the hard deadline (1.5 x time limit + 10 s) is killed and its run recorded as
+that overruns the hard deadline (below) is killed and its run recorded as
 "timeout".
 
 ``dask``: a LocalCluster of ``workers`` processes with one thread each, or an existing
@@ -20,8 +20,11 @@ scheduler at ``scheduler`` ("tcp://host:8786"). Runs are tasks returning their r
 trace to this process, which writes the store, so workers need the package installed but no
 shared file system. A run whose worker dies repeatedly is recorded as "crashed".
 
-Every executor enforces ``time_limit`` cooperatively: the controller is asked for no new
-input after the limit, the run ends with status "timeout" (setup is not interruptible).
+Every executor enforces the time limit cooperatively: the controller is asked for no new
+input after the limit, the run ends with status "timeout" (setup is not interruptible). A
+run's limit is its spec's ``time_limit`` (the suites set one per part), else the sweep's
+``time_limit``. The hard deadline (processes, isolated serial) is ``hard_deadline(limit)``
+= limit + max(``HARD_GRACE``, limit / 2): time for the setup and one last solve to end.
 
 Resume: a spec whose run_id already has a row in the store is skipped (``rerun_failed``
 also redoes runs whose status is not "completed"; ``rerun`` redoes everything).
@@ -51,7 +54,7 @@ FINISHED_OK = {"completed"}
 RUN_STATUSES = ("completed", "diverged", "error", "timeout", "crashed", "skipped")
 SEED_POS_STD = 0.05  # m, payload start perturbation per axis for seed > 0
 SEED_ANGLE_STD = 2.0  # deg, cable angle perturbation for seed > 0
-HARD_GRACE = 10.0  # s: a worker is killed at 1.5 x time limit + this (processes, isolated serial)
+HARD_GRACE = 5.0  # s: least grace past the time limit before a worker is killed (see hard_deadline)
 THREAD_DEFAULTS = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
@@ -72,6 +75,16 @@ class _Deadline:
         if time.perf_counter() > self._deadline:
             raise RunTimeout(f"time limit of {self._limit:g} s reached before step {k}")
         return self._ctl(k, x)
+
+
+def hard_deadline(limit: float | None) -> float | None:
+    """Seconds after which a worker busy with a run of time limit ``limit`` is killed."""
+    return None if limit is None else float(limit) + max(HARD_GRACE, 0.5 * float(limit))
+
+
+def _limit(spec: RunSpec, default: float | None) -> float | None:
+    """The run's own time limit, else the sweep's."""
+    return spec.time_limit if spec.time_limit is not None else default
 
 
 def perturb_initial_state(inst, seed: int) -> None:
@@ -95,6 +108,8 @@ def trace_arrays(trace) -> dict[str, np.ndarray]:
            "solve_status": np.asarray(trace.solve_status, dtype=str), "n_solves": trace.n_solves}
     for f, v in trace.solves.items():
         out[f"solve_{f}"] = np.asarray(v, dtype=float)
+    for f, v in trace.step_info.items():
+        out[f"info_{f}"] = np.asarray(v, dtype=float)
     return out
 
 
@@ -126,8 +141,10 @@ def execute_run(spec: RunSpec | dict, *, time_limit: float | None = None,
     """
     if isinstance(spec, dict):
         spec = RunSpec.from_dict(spec)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
+    time_limit = _limit(spec, time_limit)
     row = _base_row(spec)
+    row["time_limit"] = time_limit
     trace = None
     try:
         from bench.metrics import run_metrics
@@ -173,6 +190,7 @@ def execute_run(spec: RunSpec | dict, *, time_limit: float | None = None,
         row.update(status="error", message=f"{type(exc).__name__}: {exc}".splitlines()[0][:500],
                    message_full=traceback.format_exc(limit=6)[-2000:], n_steps=0)
     row["wall_time"] = time.perf_counter() - t0
+    row["cpu_time"] = time.process_time() - c0  # this process' CPU (all its threads): the cost under load
     return {"row": row, "trace": trace}
 
 
@@ -187,10 +205,14 @@ def _wall_stats(tr) -> dict:
             "solve_wall_max": float(np.max(w))}
 
 
-def failed_row(spec: RunSpec, status: str, message: str) -> dict:
-    """The row of a run whose process died or was killed (no metrics)."""
+def failed_row(spec: RunSpec, status: str, message: str, *, time_limit: float | None = None,
+               wall_time: float | None = None) -> dict:
+    """The row of a run whose process died or was killed, or that was skipped (no metrics)."""
     row = _base_row(spec)
-    row.update(status=status, message=message[:500], message_full=message[:2000], n_steps=0)
+    row.update(status=status, message=message[:500], message_full=message[:2000], n_steps=0,
+               time_limit=_limit(spec, time_limit))
+    if wall_time is not None:
+        row["wall_time"] = wall_time
     return row
 
 
@@ -362,6 +384,8 @@ def _stdio_worker() -> None:
     sys.stdout = sys.stderr
     path = _recv(proto_in)
     sys.path[:] = list(path) + [p for p in sys.path if p not in path]  # import what the parent imports
+    _warm_up()
+    _send(proto_out, "ready")
     while True:
         try:
             msg = _recv(proto_in)
@@ -371,6 +395,20 @@ def _stdio_worker() -> None:
             return
         fn, spec, limit, keep = msg
         _send(proto_out, (fn or execute_run)(spec, time_limit=limit, keep_trace=keep))
+
+
+def _warm_up() -> None:
+    """Import the plant, controllers and every solver backend before the first run (~2 s), so
+    that a fresh worker's first run does not spend its time limit on imports."""
+    try:
+        import bench.metrics  # noqa: F401
+        import problems.controllers  # noqa: F401
+        import problems.scenarios  # noqa: F401
+        from bench.suites import installed_backends
+
+        installed_backends()
+    except Exception:  # a broken import shows in the run that needs it, with its traceback
+        pass
 
 
 class _Slot:
@@ -384,7 +422,23 @@ class _Slot:
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log, env=env)
         _send(self.proc.stdin, list(sys.path))
         self.spec: RunSpec | None = None
+        self.ready = False  # set by its "ready" message, sent after the warm-up imports
+        self.started = time.monotonic()
         self.deadline = float("inf")
+
+    def check_started(self, readable: bool) -> None:
+        """Take the worker's "ready" message if it is there; a worker that dies while it
+        starts means the environment is broken (every run would fail): say so."""
+        if readable:
+            try:
+                if _recv(self.proc.stdout) == "ready":
+                    self.ready = True
+                    return
+            except (EOFError, OSError, pickle.UnpicklingError):
+                pass
+        if readable or self.proc.poll() is not None:
+            self.kill()
+            raise RuntimeError("a worker process died while starting; its output is in workers.log")
 
     def submit(self, msg) -> None:
         _send(self.proc.stdin, msg)
@@ -418,28 +472,32 @@ def _run_processes(todo, store, n_workers, time_limit, keep_traces, bar, run_fn=
     from multiprocessing.connection import wait
 
     queue = list(todo)
-    hard = None if time_limit is None else 1.5 * time_limit + HARD_GRACE
     log = open(store.root / "workers.log", "ab")
     slots = [_Slot(log) for _ in range(min(n_workers, len(queue)))]
     try:
         while queue or any(s.spec is not None for s in slots):
             for s in slots:
-                while s.spec is None and queue:
+                while s.ready and s.spec is None and queue:
                     skipped = store.breaker.skip(queue[0])
                     if skipped is None:
                         break
                     queue.pop(0)
                     _record(store, bar, skipped)
-                if s.spec is None and queue:
+                if s.ready and s.spec is None and queue:
                     s.spec = queue.pop(0)
-                    s.deadline = time.monotonic() + hard if hard else float("inf")
+                    hard = hard_deadline(_limit(s.spec, time_limit))
+                    s.started = time.monotonic()
+                    s.deadline = s.started + hard if hard else float("inf")
                     try:
                         s.submit((run_fn, s.spec.to_dict(), time_limit, keep_traces))
                     except (BrokenPipeError, OSError):
                         pass  # the worker is gone: detected below
-            busy = [s for s in slots if s.spec is not None]
-            ready = wait([s.proc.stdout for s in busy], timeout=0.5)
+            watched = [s for s in slots if s.spec is not None or not s.ready]
+            ready = wait([s.proc.stdout for s in watched], timeout=0.5)
             for i, s in enumerate(slots):
+                if not s.ready:  # starting: its first message says it has imported everything
+                    s.check_started(s.proc.stdout in ready)
+                    continue
                 if s.spec is None:
                     continue
                 res, failure = None, None
@@ -452,14 +510,19 @@ def _run_processes(todo, store, n_workers, time_limit, keep_traces, bar, run_fn=
                 elif s.proc.poll() is not None:
                     failure = ("crashed", f"worker process died (exit code {s.proc.returncode})")
                 elif time.monotonic() > s.deadline:
+                    hard = hard_deadline(_limit(s.spec, time_limit))
                     failure = ("timeout", f"killed after the hard deadline of {hard:g} s")
                 if res is not None:
                     _record(store, bar, res["row"], res.get("trace"))
                     s.spec = None
                 elif failure is not None:
-                    _record(store, bar, failed_row(s.spec, *failure))
+                    _record(store, bar, failed_row(s.spec, *failure, time_limit=time_limit,
+                                                   wall_time=time.monotonic() - s.started))
                     s.kill()
-                    slots[i] = _Slot(log)
+                    s.spec = None
+                    if queue:
+                        slots[i] = _Slot(log)
+            slots = [s for s in slots if s.proc.poll() is None]  # killed ones not replaced (queue empty)
     finally:
         for s in slots:
             s.stop()

@@ -37,6 +37,7 @@ class Trace:
     solves: dict[str, np.ndarray]  # SOLVE_FIELDS -> (K,) arrays, NaN without a solve
     n_solves: np.ndarray  # (K,) solves per step (ILQR iterates)
     setup_time: float
+    step_info: dict[str, np.ndarray] = field(default_factory=dict)  # numeric ControlOutput.info -> (K,)
     status: str = "completed"  # completed, error, diverged
     message: str = ""
     info: dict = field(default_factory=dict)
@@ -60,6 +61,7 @@ def simulate(inst: ScenarioInstance, controller: Controller, *, substeps: int = 
     n_solves = np.zeros(K, dtype=int)
     status_list = ["none"] * K
     solves = {f: np.full(K, np.nan) for f in SOLVE_FIELDS}
+    step_info: dict[str, np.ndarray] = {}
     X[0] = x = inst.x0
     status, message, k_done = "completed", "", K
     disturbances = inst.scenario.disturbances
@@ -78,6 +80,7 @@ def simulate(inst: ScenarioInstance, controller: Controller, *, substeps: int = 
         ctl_time[k] = time.perf_counter() - t0
         U_cmd[k] = out.u
         n_solves[k] = len(out.results)
+        _record_info(step_info, out.info, k, K)
         r = out.result
         if r is not None:
             status_list[k] = str(r.status)
@@ -106,4 +109,22 @@ def simulate(inst: ScenarioInstance, controller: Controller, *, substeps: int = 
         u_cmd=U_cmd[:n], u_applied=U_app[:n], controller_time=ctl_time[:n],
         solve_status=status_list[:n], solves={f: v[:n] for f, v in solves.items()},
         n_solves=n_solves[:n], setup_time=controller.setup_time, status=status, message=message,
+        step_info={key: v[:n] for key, v in step_info.items()},
     )
+
+
+def _record_info(store: dict[str, np.ndarray], info: dict, k: int, K: int) -> None:
+    """Keep the step's numeric ``info`` entries (slack, active constraints, residuals...) as
+    per-step arrays, NaN where a step did not report one; "fallback" (a string, "" when the
+    solve was used) is kept as 0/1. Other entries are left out."""
+    for key, v in (info or {}).items():
+        if key == "fallback":
+            v = float(bool(v))
+        elif isinstance(v, (bool, np.bool_)):
+            v = float(v)
+        elif not isinstance(v, (int, float, np.integer, np.floating)):
+            continue
+        arr = store.get(key)
+        if arr is None:
+            arr = store[key] = np.full(K, np.nan)
+        arr[k] = float(v)

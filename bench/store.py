@@ -36,7 +36,8 @@ COLUMNS = ("run_id", "scenario", "system", "controller", "backend", "settings", 
            "dual_residual_max", "duality_gap_max", "cost_error_max")
 TIMING_COLUMNS = ("solve_time_median", "solve_time_p95", "solve_time_max", "setup_time", "overhead_median",
                   "solve_wall_median", "solve_wall_p95", "solve_wall_max",
-                  "controller_time_median", "controller_time_max", "wall_time", "started_at", "host", "pid")
+                  "controller_time_median", "controller_time_max", "wall_time", "cpu_time", "started_at",
+                  "host", "pid")
 
 
 def atomic_write(path: str | os.PathLike, data: bytes | str | Callable[[Any], None]) -> Path:

@@ -25,7 +25,7 @@ import dataclasses
 import hashlib
 import json
 from dataclasses import dataclass, field
-from typing import Any, Iterable
+from typing import Any, ClassVar, Iterable
 
 import numpy as np
 
@@ -33,18 +33,32 @@ import numpy as np
 SHORT_HORIZON = 10  # prediction horizon of the default suite's short runs
 SHORT_DURATION = 0.6  # s (30 steps at dt = 0.02 s): each (optimisation-based controller, backend) pair
 SYSTEM_DURATION = 2.0  # s: every controller with its default backend on both thesis systems
-TABLE_DURATION = 4.0  # s: thesis-table runs of optimisation-based controllers in the default suite
-DEFAULT_TIME_LIMIT = 15.0  # s per run in the default and baseline suites (hard kill at 1.5 x + 10 s)
+TABLE_DURATION = 2.0  # s: thesis-table runs of optimisation-based controllers in the default suite
+#   (2 s = the report's shortest stretch on which it compares a table's orderings, MIN_COMMON)
+DEFAULT_TIME_LIMIT = 10.0  # s per table / system run of the default suite (2 s of closed loop: 5 x
+#   real time, setup included)
+BASELINE_TIME_LIMIT = 15.0  # s per baseline run
+SHORT_TIME_LIMIT = 5.0  # s per backend-sweep run of the default suite (30 steps at N = 10): a backend
+#   slower than that averages > 8 control periods per step plus setup, and is recorded as a timeout
 SKIP_AFTER_TIMEOUTS = 2  # default suite: a backend that timed out this often is skipped for the rest
 BASELINE_DURATION = 2.0  # s, regression baseline: optimisation-based controllers, default backend
+MPC_LMPC_SCENARIO = "t5.1-spiral"  # the [mpc] study's QP backend sweep (two quads, Table 5.1)
+MPC_LONG_HORIZON, MPC_LONG_STEPS = 200, 300  # ... also at N = 200, truncated to 300 steps (6 s)
+MPC_STEP_BUDGET = 0.25  # s per planned step (12.5 control periods): the mpc suite's per-run limit
 SUITES = {
     "default": "the thesis tables (PD/LQR at full duration, optimisation-based controllers with their "
                f"default backend for {TABLE_DURATION:g} s); every controller with its default backend on a one- "
-               f"and a two-quad scenario ({SYSTEM_DURATION:g} s); each optimisation-based controller through "
-               f"every installed backend on its thesis system (horizon {SHORT_HORIZON}, {SHORT_DURATION:g} s); "
-               f"{DEFAULT_TIME_LIMIT:g} s limit per run; a backend that timed out {SKIP_AFTER_TIMEOUTS} times "
-               "is skipped for the rest of the sweep",
+               f"and a two-quad scenario where the tables do not already run it ({SYSTEM_DURATION:g} s); each "
+               f"optimisation-based controller through every installed backend on its thesis system, on a "
+               f"scenario that starts on its reference (horizon {SHORT_HORIZON}, {SHORT_DURATION:g} s); "
+               f"{DEFAULT_TIME_LIMIT:g} s limit per run ({SHORT_TIME_LIMIT:g} s in the backend sweep); a backend "
+               f"that timed out {SKIP_AFTER_TIMEOUTS} times is skipped for the rest of the sweep",
     "thesis": "every thesis table at thesis scale: each table's controllers, default backend, full duration",
+    "mpc": f"the [mpc] study: lmpc on {MPC_LMPC_SCENARIO} through every QP backend it supports at N = 50 "
+           f"(full duration) and N = {MPC_LONG_HORIZON} ({MPC_LONG_STEPS} steps); nmpc on every Table 5.2 "
+           "scenario through every backend it supports; on every chapter-5 scenario (and the three-quad "
+           "x5-*) every controller it compares, plus nmpc_rti where nmpc is, default backend, full duration; "
+           f"{MPC_STEP_BUDGET:g} s per planned step as the run's time limit; a backend is skipped after 1 timeout",
     "full": "every scenario x every compatible controller x every compatible backend, full duration",
     "baseline": "the regression-check suite behind results/baselines (small, deterministic)",
 }
@@ -66,6 +80,11 @@ class RunSpec:
     substeps: int = 4
     duration: float | None = None  # override the scenario's duration (reference and plans re-sampled)
     options: tuple[tuple[str, Any], ...] = ()  # controller options, sorted (key, value) pairs
+    time_limit: float | None = None  # s for this run (None: the sweep's); not part of the run_id
+
+    # fields that say how a run is executed, not what is run: left out of the run_id, so that
+    # resuming a sweep with another time limit does not redo its finished runs
+    NOT_IDENTITY: ClassVar[tuple[str, ...]] = ("time_limit",)
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -84,7 +103,8 @@ class RunSpec:
         """A stable 12-hex-digit hash of the spec. Fields at their default are left out of
         the hash, so adding a defaulted field later keeps every existing id."""
         defaults = {f.name: f.default for f in dataclasses.fields(self)}
-        d = {k: v for k, v in self.to_dict().items() if v != defaults[k] and not (k == "options" and not v)}
+        d = {k: v for k, v in self.to_dict().items()
+             if v != defaults[k] and not (k == "options" and not v) and k not in self.NOT_IDENTITY}
         blob = json.dumps(d, sort_keys=True, separators=(",", ":"), default=str)
         return hashlib.sha1(blob.encode()).hexdigest()[:12]
 
@@ -108,30 +128,11 @@ class RunSpec:
 
 
 # ---- registries --------------------------------------------------------------------------
-def solvers_api(name: str):
-    """``solvers.<name>`` (available_backends, solve, open_session, save_problem), falling
-    back to ``solvers.registry`` while the package does not re-export it; None if absent."""
-    import importlib
-
-    for mod in ("solvers", "solvers.registry", "solvers.io"):
-        try:
-            fn = getattr(importlib.import_module(mod), name, None)
-        except ImportError:
-            fn = None
-        if fn is not None:
-            return fn
-    return None
-
-
 def installed_backends() -> list[str]:
-    """``solvers.available_backends()``, or [] while the solvers registry is not there."""
-    fn = solvers_api("available_backends")
-    if fn is None:
-        return []
-    try:
-        return list(fn())
-    except Exception:
-        return []
+    """``solvers.available_backends()``: the QP backends importable here."""
+    from solvers import available_backends
+
+    return list(available_backends())
 
 
 def scenarios() -> dict:
@@ -196,20 +197,47 @@ def duration_free(sc) -> bool:
         return False
 
 
-def representative(system_quads: int, controller: str | None = None, *, prefer_duration_free: bool = False):
+def starts_on_reference(sc) -> bool:
+    """Whether the scenario starts on its reference (no named payload start, or one at the
+    reference's first point); the chapter-5 scenarios start up to 1.8 m away, which makes
+    the first solves of a closed loop far costlier than the rest."""
+    if sc.start is None:
+        return True
+    try:
+        from problems.references import make_reference
+
+        first = make_reference(sc.reference, **sc.reference_params).pos[0]
+    except Exception:
+        return False
+    return bool(np.allclose(first, sc.start, atol=1e-9))
+
+
+def _chapters(controller: str | None) -> set[str]:
+    """The thesis chapters whose tables compare ``controller``."""
+    return {s.table.split(".")[0] for s in scenarios().values() if s.table and controller in s.controllers}
+
+
+def representative(system_quads: int, controller: str | None = None, *, prefer_duration_free: bool = False,
+                   prefer_on_reference: bool = False):
     """The scenario that stands for a system in the default suite: among registered scenarios
-    with that many quads, the first that is a thesis-table scenario comparing ``controller``,
-    else the first table scenario, else the first one (with ``prefer_duration_free``, those
-    whose reference can be shortened come first at each level)."""
+    with that many quads, the first by these preferences, most important first:
+    (with ``prefer_on_reference``) one that starts on its reference; a thesis-table scenario
+    comparing ``controller``; one from a chapter whose tables compare ``controller``; (with
+    ``prefer_duration_free``) one whose reference can be shortened; any thesis-table scenario.
+    Registry order breaks ties."""
     pool = [s for s in scenarios().values() if n_quads(s.system) == system_quads]
-    preds = [lambda s: s.table and controller in s.controllers, lambda s: s.table, lambda s: True]
-    if prefer_duration_free:
-        preds = [lambda s, p=p: p(s) and duration_free(s) for p in preds] + preds
-    for pred in preds:
-        hit = [s for s in pool if pred(s)]
-        if hit:
-            return hit[0]
-    return None
+    if not pool:
+        return None
+    chapters = _chapters(controller)
+
+    def score(s):
+        return ((starts_on_reference(s) if prefer_on_reference else True),
+                bool(s.table) and controller in s.controllers,
+                bool(s.table) and s.table.split(".")[0] in chapters,
+                duration_free(s) if prefer_duration_free else True,
+                bool(s.table))
+
+    return max(pool, key=score)  # max keeps the first of equal scores
 
 
 def _short(sc, duration: float = SHORT_DURATION) -> dict:
@@ -252,7 +280,7 @@ def _dedupe(specs: Iterable[RunSpec]) -> list[RunSpec]:
 def _default_suite() -> list[RunSpec]:
     ctrls, scs = controllers(), scenarios()
     installed = installed_backends()
-    specs: list[RunSpec] = []
+    tables: list[RunSpec] = []
     # 1. the thesis tables: each table's controllers with their default backend
     for sc in scs.values():
         if not sc.table:
@@ -261,29 +289,36 @@ def _default_suite() -> list[RunSpec]:
             cls = ctrls.get(c)
             if cls is None or not supports(cls, sc):
                 continue
-            specs.append(_spec(sc.name, c, None, **(_short(sc, TABLE_DURATION) if cls.uses_backend else {})))
-    # 2. every controller with its default backend on both thesis systems
-    for quads in (1, 2):
-        for c, cls in ctrls.items():
-            sc = representative(quads, c, prefer_duration_free=cls.uses_backend)
-            if sc is None or not supports(cls, sc):
-                continue
-            if cls.uses_backend:
-                specs.append(_spec(sc.name, c, None, horizon=SHORT_HORIZON if uses_horizon(cls) else None,
-                                   **_short(sc, SYSTEM_DURATION)))
-            else:
-                specs.append(_spec(sc.name, c, None))
+            tables.append(_spec(sc.name, c, None, time_limit=DEFAULT_TIME_LIMIT,
+                                **(_short(sc, TABLE_DURATION) if cls.uses_backend else {})))
     # 3. each optimisation-based controller through every installed backend, on its thesis system
+    sweeps: list[RunSpec] = []
     for c, cls in ctrls.items():
         if not cls.uses_backend:
             continue
-        sc = representative(thesis_quads(cls, c), c, prefer_duration_free=True)
+        sc = representative(thesis_quads(cls, c), c, prefer_duration_free=True, prefer_on_reference=True)
         if sc is None or not supports(cls, sc):
             continue
         for b in backends_for(cls, installed):
-            specs.append(_spec(sc.name, c, b, horizon=SHORT_HORIZON if uses_horizon(cls) else None,
-                               **_short(sc, SHORT_DURATION)))
-    return _dedupe(specs)
+            sweeps.append(_spec(sc.name, c, b, horizon=SHORT_HORIZON if uses_horizon(cls) else None,
+                                time_limit=SHORT_TIME_LIMIT, **_short(sc, SHORT_DURATION)))
+    # 2. every controller with its default backend on both thesis systems, unless 1 or 3 runs it there
+    covered = {(s.controller, n_quads(scs[s.scenario].system)) for s in tables + sweeps}
+    systems: list[RunSpec] = []
+    for quads in (1, 2):
+        for c, cls in ctrls.items():
+            if (c, quads) in covered:
+                continue
+            sc = representative(quads, c, prefer_duration_free=cls.uses_backend,
+                                prefer_on_reference=cls.uses_backend)
+            if sc is None or not supports(cls, sc):
+                continue
+            if cls.uses_backend:
+                systems.append(_spec(sc.name, c, None, horizon=SHORT_HORIZON if uses_horizon(cls) else None,
+                                     time_limit=DEFAULT_TIME_LIMIT, **_short(sc, SYSTEM_DURATION)))
+            else:
+                systems.append(_spec(sc.name, c, None, time_limit=DEFAULT_TIME_LIMIT))
+    return _dedupe(tables + systems + sweeps)
 
 
 def _thesis_suite() -> list[RunSpec]:
@@ -326,11 +361,59 @@ def _baseline_suite() -> list[RunSpec]:
                     {"n_steps": int(round(BASELINE_DURATION / sc.dt))}
                 specs.append(_spec(sc.name, c, None, horizon=SHORT_HORIZON if uses_horizon(cls) else None,
                                    **short))
-    return _dedupe(specs)
+    return _dedupe([dataclasses.replace(x, time_limit=BASELINE_TIME_LIMIT) for x in specs])
 
 
-_BUILDERS = {"default": _default_suite, "thesis": _thesis_suite, "full": _full_suite,
+def _mpc_suite() -> list[RunSpec]:
+    """The [mpc] study (thesis chapter 5), one command for the closing note's tables:
+
+    1. lmpc on ``MPC_LMPC_SCENARIO`` through every QP backend it supports at the scenario's
+       horizon (N = 50) for the
+       whole scenario (1500 steps), and at N = ``MPC_LONG_HORIZON`` for ``MPC_LONG_STEPS``
+       steps (a timing table: 300 steps cover the start-up transient and 5 s of tracking,
+       at a fifth of the cost of 1500);
+    2. nmpc on every Table 5.2 scenario (the scenarios whose table compares it) through every
+       backend it supports, at the scenario's horizon, whole scenario;
+    3. on every chapter-5 scenario (tables 5.x and the three-quad x5-* scenarios) every
+       controller it compares, plus nmpc_rti where nmpc is compared, default backend, whole
+       scenario (a run of 1 or 2 with the same backend is not repeated).
+
+    Per-run limit: ``MPC_STEP_BUDGET`` s per planned step (375 s for 1500 steps; a backend
+    slower than 12.5 control periods per step on average is recorded as a timeout)."""
+    ctrls, scs = controllers(), scenarios()
+    installed = installed_backends()
+    ch5 = [sc for sc in scs.values() if sc.table.startswith("5.") or sc.name.startswith("x5")]
+    specs: list[RunSpec] = []
+    if MPC_LMPC_SCENARIO in scs and "lmpc" in ctrls:
+        for b in backends_for(ctrls["lmpc"], installed):
+            specs.append(_spec(MPC_LMPC_SCENARIO, "lmpc", b))  # the scenario's horizon, N = 50
+            specs.append(_spec(MPC_LMPC_SCENARIO, "lmpc", b, horizon=MPC_LONG_HORIZON, n_steps=MPC_LONG_STEPS))
+    if "nmpc" in ctrls:
+        for sc in ch5:
+            if sc.table and "nmpc" in sc.controllers and supports(ctrls["nmpc"], sc):
+                specs += [_spec(sc.name, "nmpc", b) for b in backends_for(ctrls["nmpc"], installed)]
+    for sc in ch5:
+        for c in dict.fromkeys(list(sc.controllers) + (["nmpc_rti"] if "nmpc" in sc.controllers else [])):
+            cls = ctrls.get(c)
+            if cls is not None and supports(cls, sc):  # the default backend by name: one run, not two
+                specs.append(_spec(sc.name, c, getattr(cls, "default_backend", None) if cls.uses_backend else None))
+    out = []
+    for x in _dedupe(specs):
+        steps = x.n_steps or int(round(scs[x.scenario].duration / scs[x.scenario].dt))
+        out.append(dataclasses.replace(x, time_limit=MPC_STEP_BUDGET * steps))
+    return out
+
+
+_BUILDERS = {"default": _default_suite, "thesis": _thesis_suite, "mpc": _mpc_suite, "full": _full_suite,
              "baseline": _baseline_suite}
+_SKIP_AFTER = {"default": SKIP_AFTER_TIMEOUTS, "mpc": 1}  # suites that skip a backend after K timeouts
+
+
+def skip_after_timeouts(suite_name: str | None) -> int | None:
+    """How many timeouts of a backend the named suite tolerates before it skips the backend's
+    remaining runs (None: never skips). mpc: 1, since a backend too slow at N = 50 is slower
+    still at N = 200, and a Table 5.2 scenario costs up to 375 s."""
+    return _SKIP_AFTER.get(suite_name or "")
 
 
 def suite(name: str) -> list[RunSpec]:
@@ -426,39 +509,75 @@ class ProblemInstance:
     meta: dict = field(default_factory=dict)
 
 
-def lq_tracking(inst, *, horizon: int = 20, k: int = 0, x0=None, rotor_limits: bool = True):
-    """The constrained LQ tracking problem of a built scenario at step k from state x0, as
-    an LQData: ``problems.lq_tracking.LQTracking`` (the LMPC's problem) when it is there,
-    else the same problem built here (exact ZOH affine linearisation about the trim, the
-    scenario's Q, R, Qf, the reference window from step k, rotor limits lo <= G u <= hi)."""
-    x0 = inst.x0 if x0 is None else np.asarray(x0, float)
-    try:
-        from problems.lq_tracking import LQTracking
-    except ImportError:
-        LQTracking = None
-    if LQTracking is not None:
-        return LQTracking(inst, N=horizon, input_limits=rotor_limits).lq_at(k, x0)
-    from solvers.lq import tracking_lq
+def lq_tracking(inst, *, horizon: int = 20, k: int = 0, x0=None, rotor_limits: bool = True,
+                state_bounds: bool = True, soft: bool = True):
+    """The constrained LQ tracking problem of a built scenario at step k from state x0, as an
+    LQData: ``problems.lq_tracking.LQTracking``, the LMPC's problem (exact ZOH linearisation
+    about the trim, the scenario's Q, R, Qf, the reference window from step k, rotor rows
+    lo <= G u <= hi, the scenario's state bounds with exact-penalty slacks when ``soft``)."""
+    from problems.lq_tracking import LQTracking
 
-    s = inst.system
-    x_eq, u_eq = inst.trim
-    A, B, c = s.affine_discretize(x_eq, u_eq, inst.dt)
-    x_ref, u_ref = inst.ref_window(k, horizon + 1)
-    kw = {}
-    if rotor_limits:
-        G, lo, hi = inst.actuators.input_constraints()
-        kw = dict(D=np.vstack([G, -G]), d=np.concatenate([hi, -lo]))
-    return tracking_lq(A, B, inst.Q, inst.R, inst.Qf, x0, x_ref, u_ref[:horizon], c=c, N=horizon, **kw)
+    x0 = inst.x0 if x0 is None else np.asarray(x0, float)
+    return LQTracking(inst, N=horizon, input_limits=rotor_limits, state_bounds=state_bounds,
+                      soft=soft).lq_at(k, x0)
+
+
+def _game_controller(inst):
+    from problems.controllers import make_controller
+
+    return make_controller("game", inst, N=inst.scenario.horizon)  # its own recursions: no session
+
+
+def game_team(inst, *, horizon: int | None = None, k: int = 0, x0=None):
+    """The game's team QP at step k (``problems.game.team_lq``): both players minimise the
+    leader's cost J1 over the stacked input [u1; u2], unconstrained, in deviation coordinates
+    about the trim (what the "game" controller solves first every step)."""
+    from problems import game as G
+
+    ctl = _game_controller(inst)
+    return G.team_lq(ctl.game_at(k, inst.x0 if x0 is None else np.asarray(x0, float)))
+
+
+def game_follower(inst, *, horizon: int | None = None, k: int = 0, x0=None):
+    """The follower's QP at step k (``problems.game.follower_lq``): minimise J2 over u2 with the
+    leader's incentive strategy (designed on the team optimum) substituted into the dynamics and
+    into J2 (what the "game" controller solves second every step)."""
+    from problems import game as G
+
+    ctl = _game_controller(inst)
+    g = ctl.game_at(k, inst.x0 if x0 is None else np.asarray(x0, float))
+    return G.follower_lq(g, G.design_incentive(g, G.solve_team(g), last_stage=ctl.last_stage))
 
 
 def problem_classes() -> dict[str, dict]:
-    """Problem class name -> {scenario, builder(inst, horizon, k, x0) -> problem, horizon}.
+    """Problem class name -> {scenario, horizon, builder(inst, horizon=, k=, x0=) -> LQData}:
+    the QPs the micro-benchmarks (tests/benchmarks) time on every backend and that
+    ``cablebench export`` adds to a qpbenchmark test set (at step 0, the scenario's start).
 
-    Today the LQ tracking QP of both thesis systems; the MPC and game QPs join here as
-    their modules land (a builder may return an LQData or a qpsolvers.Problem)."""
+    - ``lq-tracking-one`` / ``-two``: the LQ tracking QP with rotor rows of the one- and the
+      two-quad representative scenario, N = 20 (no state bounds there);
+    - ``lmpc-soft-two``: the LMPC's QP on ``MPC_LMPC_SCENARIO`` at its horizon: rotor rows, the
+      section-5.4 state bounds softened by exact-penalty slacks (the plant starts 1 m from the
+      reference, so bounds and rotor rows are active);
+    - ``game-team-two`` / ``game-follower-two``: the two QPs of the incentive game on the game's
+      representative scenario at its horizon (equality-constrained: the game has no bounds)."""
     classes: dict[str, dict] = {}
     for quads, tag in ((1, "one"), (2, "two")):
         sc = representative(quads)
         if sc is not None:
             classes[f"lq-tracking-{tag}"] = {"scenario": sc.name, "horizon": 20, "builder": lq_tracking}
+    scs, ctrls = scenarios(), controllers()
+    if MPC_LMPC_SCENARIO in scs:
+        sc = scs[MPC_LMPC_SCENARIO]
+        classes[f"lmpc-soft-{_tag(sc)}"] = {"scenario": sc.name, "horizon": sc.horizon, "builder": lq_tracking}
+    if "game" in ctrls:
+        sc = representative(2, "game", prefer_duration_free=True)
+        if sc is not None and supports(ctrls["game"], sc):
+            classes[f"game-team-{_tag(sc)}"] = {"scenario": sc.name, "horizon": sc.horizon, "builder": game_team}
+            classes[f"game-follower-{_tag(sc)}"] = {"scenario": sc.name, "horizon": sc.horizon,
+                                                    "builder": game_follower}
     return classes
+
+
+def _tag(sc) -> str:
+    return {1: "one", 2: "two", 3: "three"}.get(n_quads(sc.system), f"{n_quads(sc.system)}quads")

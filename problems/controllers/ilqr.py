@@ -483,6 +483,7 @@ class ILQRController(Controller):
                    "tracked with its time-varying gains")
     uses_backend = True
     default_backend = "riccati"
+    uses_horizon = False  # plans over the whole scenario: no prediction horizon
 
     def setup(self) -> None:
         _options(self.options)

@@ -25,6 +25,7 @@ class PDPlannerController(PDController):
     description = "cascaded PD tracking an offline ILQR plan (thesis chapter 7's planner mode)"
     uses_backend = True
     default_backend = "riccati"
+    uses_horizon = False  # tracks an ILQR plan over the whole scenario: no prediction horizon
 
     def setup(self) -> None:
         unknown = set(self.options) - set(PD_OPTIONS) - set(ILQR_OPTIONS)

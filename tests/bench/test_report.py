@@ -16,6 +16,7 @@ def tiny_store(tmp_path_factory):
     specs += build_specs(scenario="t4.3-eight", controller="lmpc", backend="osqp,clarabel,piqp",
                          horizon=8, duration=0.6)
     specs += [RunSpec("t4.3-eight", "lmpc", backend="no-such/backend", horizon=8, duration=0.6)]
+    specs += [RunSpec("t5.1-spiral", "lmpc", horizon=8, n_steps=15)]  # one backend; soft state bounds
     run_sweep(specs, out, progress=False)
     return out, specs
 
@@ -35,6 +36,11 @@ def test_report_has_tables_figures_and_failures(tiny_store):
     figs = {p.name for p in (path.parent / "fig").glob("*.png")}
     assert {"profile_time.png", "profile_accuracy.png", "traj_t4.2-three-doors.png"} <= figs
     assert any(f.startswith("steps_t4.3-eight-lmpc") for f in figs)
+    assert "steps_single-backend-1.png" in figs  # problems run by one backend share a figure
+    assert sum(f.startswith("steps_") for f in figs) == 2
+    for col in ("| steps |", "| state viol | input viol | slack max |", "| setup (ms) | overhead med (ms) |"):
+        assert col in md, col
+    assert "15 of 1500" not in md  # 15 steps were asked for: the run is not "stopped early"
     for f in figs:
         assert f"fig/{f}" in md
         assert (path.parent / "fig" / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

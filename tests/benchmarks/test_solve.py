@@ -15,11 +15,10 @@ def _prepared(problem, backend: str):
     else the QP form the backend prefers (a qpsolvers.Problem passes through)."""
     import qpsolvers
 
-    from bench.suites import solvers_api
+    from solvers import open_session
 
     if isinstance(problem, qpsolvers.Problem):
         return problem, "qp"
-    open_session = solvers_api("open_session")
     with open_session(backend, "default") as s:
         accepts, form = s.accepts, s.lq_form
     if accepts == "lq":
@@ -30,7 +29,7 @@ def _prepared(problem, backend: str):
 @pytest.mark.parametrize("backend", cases.backends())
 @pytest.mark.parametrize("problem_class", cases.problem_class_names())
 def test_solve(benchmark, problem_class, backend):
-    from bench.suites import solvers_api
+    from solvers import solve
 
     problem, origin = cases.problem_instance(problem_class)
     import qpsolvers
@@ -38,7 +37,6 @@ def test_solve(benchmark, problem_class, backend):
     if backend == "riccati" and isinstance(problem, qpsolvers.Problem):
         pytest.skip("riccati solves LQ problems, this class is a plain QP")
     payload, form = _prepared(problem, backend)
-    solve = solvers_api("solve")
     res = cases.run_timed(benchmark, lambda: solve(payload, backend, "default"),
                           group=f"solve/{problem_class}", origin=origin, form=form, n=int(payload.q.shape[0])
                           if hasattr(payload, "q") and getattr(payload, "P", None) is not None else None)

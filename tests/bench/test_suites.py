@@ -1,0 +1,183 @@
+"""What the named suites run, per-run time limits, horizons in the store, and the QP problem
+classes (checked against a second formulation)."""
+from __future__ import annotations
+
+import dataclasses
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from bench import suites as S
+from bench.runner import execute_run, hard_deadline
+from bench.suites import RunSpec
+
+
+@pytest.fixture(scope="module")
+def default_suite():
+    return S.suite("default")
+
+
+def test_default_suite_covers_every_controller_on_both_systems_once(default_suite):
+    specs = default_suite
+    assert len({s.run_id for s in specs}) == len(specs)
+    ctrls, scs = S.controllers(), S.scenarios()
+    quads = {(s.controller, S.n_quads(scs[s.scenario].system)) for s in specs}
+    for c, cls in ctrls.items():
+        for n in (1, 2):
+            sc = S.representative(n, c)
+            if sc is not None and S.supports(cls, sc):
+                assert (c, n) in quads, (c, n)
+    # part 2 (2 s, default backend, not a table scenario's own run) only where no table or sweep runs it
+    table_or_sweep = Counter((s.controller, S.n_quads(scs[s.scenario].system)) for s in specs
+                             if s.time_limit == S.SHORT_TIME_LIMIT or
+                             (scs[s.scenario].table and s.controller in scs[s.scenario].controllers))
+    system_runs = [s for s in specs if s.time_limit == S.DEFAULT_TIME_LIMIT and not
+                   (scs[s.scenario].table and s.controller in scs[s.scenario].controllers)]
+    assert system_runs
+    for s in system_runs:
+        assert (s.controller, S.n_quads(scs[s.scenario].system)) not in table_or_sweep, s.label()
+
+
+def test_default_suite_sweeps_every_backend_on_a_start_on_the_reference(default_suite):
+    sweep = [s for s in default_suite if s.time_limit == S.SHORT_TIME_LIMIT]
+    installed = S.installed_backends()
+    ctrls = S.controllers()
+    for c, cls in ctrls.items():
+        mine = [s for s in sweep if s.controller == c]
+        if not cls.uses_backend:
+            assert not mine
+            continue
+        assert sorted(s.backend for s in mine) == sorted(S.backends_for(cls, installed)), c
+        assert len({s.scenario for s in mine}) == 1
+        sc = S.scenarios()[mine[0].scenario]
+        assert S.starts_on_reference(sc), (c, sc.name)
+        assert all(s.horizon == (S.SHORT_HORIZON if S.uses_horizon(cls) else None) for s in mine)
+    assert not S.starts_on_reference(S.scenarios()["t5.2-spiral"])  # starts 1.8 m away
+    assert S.starts_on_reference(S.scenarios()["t5.1-eight"])  # names (0, 0, 0): the eight's first point
+
+
+def test_time_limit_is_not_part_of_the_run_id():
+    a = RunSpec("t4.2-three-doors", "lqr")
+    assert dataclasses.replace(a, time_limit=3.0).run_id == a.run_id == "38137458ebfd"
+    assert RunSpec.from_dict(dataclasses.replace(a, time_limit=3.0).to_dict()).time_limit == 3.0
+    assert hard_deadline(None) is None and hard_deadline(4.0) == 9.0 and hard_deadline(30.0) == 45.0
+
+
+def test_a_spec_time_limit_ends_the_run_as_a_timeout():
+    spec = RunSpec("t4.2-three-doors", "lqr", n_steps=50, time_limit=1e-9)
+    row = execute_run(spec, keep_trace=False)["row"]
+    assert row["status"] == "timeout" and row["time_limit"] == 1e-9 and row["n_steps"] == 0
+    row = execute_run(spec, time_limit=99.0, keep_trace=False)["row"]  # the spec's own limit wins
+    assert row["status"] == "timeout"
+    row = execute_run(dataclasses.replace(spec, time_limit=None), time_limit=99.0, keep_trace=False)["row"]
+    assert row["status"] == "completed" and row["n_steps"] == 50
+
+
+def test_offline_planners_record_no_horizon_receding_horizon_ones_do():
+    assert not S.uses_horizon(S.controllers()["ilqr"]) and not S.uses_horizon(S.controllers()["pd_planner"])
+    assert S.uses_horizon(S.controllers()["ilqr_rh"])
+    rows = {c: execute_run(RunSpec("t4.3-eight", c, horizon=6, duration=0.1), keep_trace=False)["row"]
+            for c in ("ilqr", "ilqr_rh")}
+    assert rows["ilqr"]["status"] == rows["ilqr_rh"]["status"] == "completed"
+    assert rows["ilqr"]["horizon"] is None and rows["ilqr_rh"]["horizon"] == 6
+    # the suites pass no horizon to them either, so the two spellings are one run
+    specs = S.build_specs(scenario="t4.3-eight", controller="ilqr", horizon="10,20")
+    assert len(specs) == 1 and specs[0].horizon is None
+
+
+def test_mpc_suite_is_the_chapter_5_study():
+    specs = S.suite("mpc")
+    assert len({s.run_id for s in specs}) == len(specs)
+    ctrls, installed = S.controllers(), S.installed_backends()
+    lmpc_b = S.backends_for(ctrls["lmpc"], installed)
+    n50 = [s for s in specs if s.controller == "lmpc" and s.scenario == S.MPC_LMPC_SCENARIO and s.horizon is None
+           and s.backend in lmpc_b]
+    n200 = [s for s in specs if s.controller == "lmpc" and s.horizon == S.MPC_LONG_HORIZON]
+    assert sorted(s.backend for s in n50) == sorted(lmpc_b) and all(s.n_steps is None for s in n50)
+    assert sorted(s.backend for s in n200) == sorted(lmpc_b)
+    assert all(s.n_steps == S.MPC_LONG_STEPS and s.scenario == S.MPC_LMPC_SCENARIO for s in n200)
+    assert S.scenarios()[S.MPC_LMPC_SCENARIO].horizon == 50
+    for sc in ("t5.2-spiral", "t5.2-eight"):
+        got = {s.backend for s in specs if s.scenario == sc and s.controller == "nmpc"}
+        assert set(S.backends_for(ctrls["nmpc"], installed)) <= got
+        assert {"lmpc", "nmpc_rti"} <= {s.controller for s in specs if s.scenario == sc}
+        assert all(s.n_steps is None and s.duration is None for s in specs if s.scenario == sc)
+    for s in specs:
+        sc = S.scenarios()[s.scenario]
+        planned = s.n_steps or round(sc.duration / sc.dt)
+        assert s.time_limit == pytest.approx(S.MPC_STEP_BUDGET * planned)
+    assert S.skip_after_timeouts("mpc") == 1 and S.skip_after_timeouts("default") == S.SKIP_AFTER_TIMEOUTS
+    assert S.skip_after_timeouts(None) is None and S.skip_after_timeouts("thesis") is None
+
+
+@pytest.fixture(scope="module")
+def classes():
+    from problems.scenarios import get_scenario
+
+    out = {}
+    for name, c in S.problem_classes().items():
+        inst = get_scenario(c["scenario"]).build()
+        out[name] = (inst, c["builder"](inst, horizon=c["horizon"]))
+    return out
+
+
+def test_problem_classes_cover_lq_tracking_the_lmpc_and_the_game(classes):
+    assert {"lq-tracking-one", "lq-tracking-two", "lmpc-soft-two", "game-team-two", "game-follower-two"} <= \
+        set(classes)
+    inst, lq = classes["lmpc-soft-two"]
+    qp = lq.compile("sparse")
+    n_rotors = 4 * inst.system.n_quads
+    assert lq.N == inst.scenario.horizon and qp.n_slack > 0  # soft state bounds: slack variables
+    assert lq.D.shape[-2] == 2 * n_rotors  # rotor rows lo <= G u <= hi, as [G; -G]
+
+
+def test_lmpc_class_agrees_in_both_forms_and_two_solvers(classes):
+    """Second formulation: the sparse QP (interior point) and the condensed QP (another
+    solver) of the same LQ problem reach the same optimal first input and cost."""
+    from solvers import solve
+
+    _, lq = classes["lmpc-soft-two"]
+    sparse, condensed = lq.compile("sparse"), lq.compile("condensed")
+    a = solve(sparse.problem(), "qpsolvers/clarabel", "high")
+    b = solve(condensed.problem(), "qpsolvers/piqp", "high")
+    assert a.success("high") and b.success("high")
+    (Xa, Ua), (Xb, Ub) = sparse.unpack(a.x), condensed.unpack(b.x)
+    assert np.max(np.abs(Ua - Ub)) < 1e-4 * max(1.0, np.max(np.abs(Ua)))
+    assert lq.cost(Xa, Ua) == pytest.approx(lq.cost(Xb, Ub), rel=1e-6)
+
+
+def test_game_classes_match_the_game_recursions(classes):
+    """The team QP through a QP backend equals the team recursion (eqs. 6.11-6.24); the
+    follower QP's optimum is the team input u2^t, which is what the incentive is for."""
+    from problems import game as G
+    from problems.controllers import make_controller
+    from solvers import solve
+
+    inst, team_lq = classes["game-team-two"]
+    ctl = make_controller("game", inst)
+    g = ctl.game_at(0, inst.x0)
+    team = G.solve_team(g)
+    qp = team_lq.compile("sparse")
+    r = solve(qp.problem(), "qpsolvers/clarabel", "high")
+    assert r.success("high")
+    X, U = qp.unpack(r.x)
+    scale = max(1.0, np.max(np.abs(team.lq.U)))
+    assert np.max(np.abs(U - team.lq.U)) < 1e-5 * scale
+    _, follower_lq = classes["game-follower-two"]
+    fq = follower_lq.compile("sparse")
+    r2 = solve(fq.problem(), "qpsolvers/clarabel", "high")
+    assert r2.success("high")
+    _, U2 = fq.unpack(r2.x)
+    assert np.max(np.abs(U2 - team.lq.U[:, 4:])) < 1e-4 * scale
+
+
+def test_mpc_suite_filtered_to_a_few_backends_and_truncated():
+    specs = S.build_specs("mpc", backend="osqp,casadi/ipopt", n_steps=20)
+    assert specs and all(s.n_steps == 20 for s in specs)
+    assert {s.backend for s in specs} <= {"osqp", "casadi/ipopt", None}
+    assert {(s.controller, s.horizon) for s in specs if s.scenario == S.MPC_LMPC_SCENARIO and s.backend == "osqp"} \
+        == {("lmpc", None), ("lmpc", S.MPC_LONG_HORIZON)}
+    assert {s.scenario for s in specs if s.controller == "nmpc" and s.backend == "casadi/ipopt"} >= \
+        {"t5.2-spiral", "t5.2-eight"}
+    assert all(s.time_limit for s in specs)  # the suite's limits survive the selection
