@@ -354,6 +354,8 @@ class NMPCProblem:
         ls = sym.sym("lam", nx)
         Hk = ca.Function("F_hess_stage", [xs, us, ls], [ca.hessian(ca.dot(ls, xn), xu)[0]])
         hsp = Hk.sparsity_out(0)
+        if self.compiled:
+            Hk = compile_function(Hk)
         hr, hc = (np.asarray(a, int) for a in hsp.get_triplet())
         Lgap = ca.horzcat(*[lam_g[st.gap] for st in stages[:N]])
         Hall = Hk.map(N)(Xw, Uw, Lgap)  # (nxu, N*nxu): N copies of hsp side by side

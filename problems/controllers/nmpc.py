@@ -6,20 +6,51 @@ the scenario's state bounds hard or soft) to convergence every control step, war
 from the shifted previous solution (primal and multipliers). ``nmpc_rti`` takes one
 Gauss-Newton SQP step per control step (real-time iteration, Diehl et al.).
 
+Why Gauss-Newton fails far from the reference (measured on t5.2-spiral, N = 50, first
+step from (-1, 1.5, 0), 1.8 m off): the plan cannot reach the reference within the 1 s
+horizon (rotors saturate), so the tracking residuals and with them the costates (the
+multipliers of the gap rows, ~1e3-1e4 with Q = 100 on the position) are large, and the
+constraint curvature sum_k lam_k' F''(x_k, u_k) that Gauss-Newton drops dominates the
+Hessian: a "large-residual" problem. Full Gauss-Newton steps then 2-cycle (objective
+alternating 7943.5 / 7939.1, ||d|| = 5.14, inf_pr 0.08 for 60 iterations); IPOPT with
+the Gauss-Newton Hessian hits max_iter 200 (dual infeasibility stuck at 4-16) on the first
+three steps. The exact Hessian converges: IPOPT 154 iterations cold, then 5-12 warm.
+
 Backends (stable names, the ``backend`` argument):
-- ``casadi/ipopt``: interior point (MUMPS), our structure-exploiting Jacobian and the
-  Gauss-Newton (default) or exact Hessian; adaptive barrier update, warm-started
-  (warm_start_init_point, bound pushes 1e-9, bound_relax_factor 0 so that the returned
-  point satisfies the bounds exactly).
+- ``casadi/ipopt`` (the default: the only backend that converges every step of the
+  approach): interior point (MUMPS), our structure-exploiting Jacobian and exact Hessian
+  by default (``hessian="gauss-newton"`` available; see above why not by default);
+  adaptive barrier update, warm-started (warm_start_init_point, bound pushes 1e-9,
+  bound_relax_factor 0 so that the returned point satisfies the bounds exactly).
 - ``casadi/fatrop``: structure-exploiting interior point. CasADi's fatrop interface
   detects the OCP structure itself (the NLP is written for it: stage-wise variables,
   gap rows ``x_{k+1} - F(x_k, u_k)`` first in each stage, equality flags) but accepts no
   user Jacobian or Hessian ("Unknown option: hess_lag"; a non-exact
   hessian_approximation fails an assertion): it always uses CasADi's own AD of the whole
-  NLP and the exact Hessian, each about 2.3x the cost of our functions (VM, N=20).
+  NLP and the exact Hessian. Why it is slow (fatrop's own statistics, N = 20, two quads,
+  6 iterations): 2.63 s in all, of which the Hessian 2.01 s (336 ms per evaluation) and the
+  Jacobian 0.56 s, fatrop's own search-direction computation 0.03 s: ~98 % is CasADi's AD
+  of the MX graph. ``expand=True`` (the NLP in SX; the default here) halves it (1.55 s,
+  Hessian 190 ms per evaluation; build 24 s at N = 20); jit-compiling the NLP derivatives
+  with gcc -O1 had not finished compiling after 10 minutes (N = 20) and was abandoned.
   warm_start_init_point is not set: with it the cold first solve fails.
 - ``casadi/sqpmethod+<qp>``: CasADi's SQP with the QP plugin <qp>, Gauss-Newton Hessian
-  by default (convex QPs), full steps (see ``_make_solver``). Measured here on the
+  by default (convex QPs), globalised by sqpmethod's line search on its L1 merit (up to
+  ``SQP_MAX_ITER_LS`` backtracks) and capped at ``SQP_MAX_ITER`` iterations; an iterate
+  at the cap is recorded as MAX_ITER and applied if feasible to ``accept_tol`` (a
+  dynamically feasible plan, as an RTI iterate is). Measured (t5.2-spiral, N = 50,
+  piqp): with the line search the cold first step converges (64 iterations), the next
+  approach steps reach primal residual ~1e-6 but not the dual tolerance within 100
+  (Gauss-Newton's linear rate is near 1 there). The line search costs iterations near the
+  solution when warm-started with multipliers (the Maratos effect: the L1 merit's penalty
+  is the largest multiplier; one quad, N = 8: 6 iterations warm vs 4 cold, full steps 3);
+  ``second_order_corrections`` removes that (3) but far from the reference made every step
+  worse (50 iterations, infeasible, 20 s each), so it is off. The exact Hessian needs
+  convexification for these QP solvers: "regularize" crawls (steps ~1e-2),
+  "eigen-reflect"/"eigen-clip" end after one iteration with CasADi failing in stats()
+  ("basic_string: construction from null"). Per-QP cost at N = 50 (load ~10 on 2 cores):
+  piqp ~0.13 s, hpipm (soft=False) ~1 s, osqp > 2 min for the first step; so only piqp
+  completes 1500-step runs in reasonable time. Measured earlier on the
   constrained NMPC QPs (one quad N=8 and two quads N=20, rotor rows + state bounds):
   works: piqp (right, fastest: 2 ms / 12 ms per QP), qpoases (right, slow: 0.3 s /
   72 s cold), nlpsol (IPOPT as the QP solver: right, slow), hpipm (only with hard bounds,
@@ -68,7 +99,9 @@ from solvers.types import QPResult, Status, get_profile
 #: QP plugins of CasADi's conic interface that sqpmethod / the RTI step may use.
 QP_PLUGINS = ("qrqp", "osqp", "proxqp", "highs", "daqp", "qpoases", "piqp", "ipqp", "hpipm",
               "superscs", "fatrop", "clp", "nlpsol")
-NLP_TOL = {"default": 1e-6}  # profiles without eps_abs: the suite's explicit NMPC default
+NLP_TOL = {"default": 1e-6}
+SQP_MAX_ITER = 50  # sqpmethod's iteration cap (nmpc); an unconverged but feasible iterate is applied (accept_tol)
+SQP_MAX_ITER_LS = 30  # backtracking steps of sqpmethod's line search (factor 0.8 each: down to 1e-3)  # profiles without eps_abs: the suite's explicit NMPC default
 
 _IPOPT_STATUS = {
     "Solve_Succeeded": Status.OPTIMAL,
@@ -138,8 +171,10 @@ def qp_options(plugin: str, tol: float, *, structure: dict | None = None) -> dic
     if plugin == "qpoases":
         return {"printLevel": "none", "sparse": True, "error_on_fail": False}
     if plugin == "hpipm":
+        # complementarity 10x looser: at 1e-8 hpipm hit iter_max 200 on every NMPC QP (two
+        # quads, N = 50), at 1e-7 it converged in 15-18 iterations (measured)
         opts = {"hpipm": {"mode": "robust", "res_g_max": tol, "res_b_max": tol, "res_d_max": tol,
-                          "res_m_max": tol, "iter_max": 200, "warm_start": 0}, "error_on_fail": False}
+                          "res_m_max": 10 * tol, "iter_max": 200, "warm_start": 0}, "error_on_fail": False}
         if structure:
             opts.update(structure)
         return opts
@@ -214,7 +249,7 @@ class NMPCController(Controller):
         return ["casadi/ipopt", "casadi/fatrop"] + [f"casadi/sqpmethod+{p}" for p in _casadi_qp_plugins(installed)]
     description = "nonlinear MPC (thesis 5.3): multiple shooting on RK4, CasADi NLP re-solved each step"
     uses_backend = True
-    default_backend = "casadi/sqpmethod+piqp"
+    default_backend = "casadi/ipopt"
     rti = False
 
     _KNOWN = {"N", "horizon", "hessian", "model", "substeps", "state_bounds", "soft", "rho", "rho_quad",
@@ -234,7 +269,9 @@ class NMPCController(Controller):
             raise ValueError(f"backend {self.backend!r} is a single QP step: use it with 'nmpc_rti', "
                              "or 'casadi/sqpmethod+<qp>' for nmpc")
         self.N = int(o.get("N") or o.get("horizon") or inst.scenario.horizon)
-        self.hessian = o.get("hessian", "gauss-newton")
+        # exact for the interior-point NLP solvers (Gauss-Newton diverges far from the
+        # reference, see the module docstring), Gauss-Newton for SQP/RTI (convex QPs)
+        self.hessian = o.get("hessian", "exact" if self.kind in ("ipopt", "fatrop") else "gauss-newton")
         if self.hessian not in ("gauss-newton", "exact"):
             raise ValueError(f"hessian must be 'gauss-newton' or 'exact', got {self.hessian!r}")
         if self.kind == "fatrop":
@@ -285,20 +322,21 @@ class NMPCController(Controller):
             opts = dict(common, ipopt=ip, jac_g=prob.jac_g_fn, hess_lag=prob.hess_lag(self.hessian, triu=True))
             plugin = "ipopt"
         elif self.kind == "fatrop":
-            opts = dict(common, structure_detection="auto", equality=prob.equality,
+            # expand: CasADi's AD of the NLP in SX rather than MX (measured 1.7x faster
+            # derivatives, N=20); fatrop's own linear algebra is ~1 % of its time
+            opts = dict(common, structure_detection="auto", equality=prob.equality, expand=True,
                         fatrop={"print_level": 0, "tol": tol, "max_iter": int(self.max_iter or 200)})
             plugin = "fatrop"
         elif self.kind == "sqpmethod":
             qo = qp_options(self.qp, qp_tol, structure=hpipm_structure(prob) if self.qp == "hpipm" else None)
             opts = dict(common, qpsol=self.qp, qpsol_options=qo, tol_pr=tol, tol_du=tol,
-                        max_iter=int(1 if self.rti else (self.max_iter or 100)),
+                        max_iter=int(1 if self.rti else (self.max_iter or SQP_MAX_ITER)),
                         print_header=False, print_iteration=False, print_status=False,
                         jac_fg=prob.jac_fg_fn, hess_lag=prob.hess_lag(self.hessian, triu=False))
-            # full steps: sqpmethod's L1-merit line search takes its penalty from the largest
-            # multiplier, i.e. the soft bounds' rho = 1e4, and then rejects steps that lower
-            # the cost while raising the gaps by 1e-7 (measured: warm solves took 4 iterations
-            # with it, 3 without; the RTI step is a full step by definition)
-            opts["max_iter_ls"] = 0
+            # the line search on sqpmethod's L1 merit globalises Gauss-Newton: with full steps
+            # it 2-cycles far from the reference (see the module docstring); the RTI step is a
+            # full step by definition
+            opts["max_iter_ls"] = 0 if self.rti else SQP_MAX_ITER_LS
             plugin = "sqpmethod"
         else:  # our own Gauss-Newton QP step (nmpc_rti)
             self._make_conic(qp_tol)
@@ -403,7 +441,7 @@ class NMPCController(Controller):
         w = np.asarray(sol["x"], float).ravel()
         lam_g = np.asarray(sol["lam_g"], float).ravel()
         lam_x = np.asarray(sol["lam_x"], float).ravel()
-        limit = None if self.kind == "conic" else int(self.max_iter or (200 if self.kind in ("ipopt", "fatrop") else 100))
+        limit = None if self.kind == "conic" else int(self.max_iter or (200 if self.kind in ("ipopt", "fatrop") else SQP_MAX_ITER))
         status = _status(stats, self.kind if self.kind != "conic" else "qp", self.rti, limit)
         found = bool(np.all(np.isfinite(w)))
         pr = du = gap = obj = float("nan")

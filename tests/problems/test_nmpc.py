@@ -110,11 +110,15 @@ def test_fatrop_layout_is_detected(inst):
     np.testing.assert_allclose(u_fa.u, u_ip.u, atol=1e-6, rtol=1e-6)
 
 
-def test_ipopt_and_sqp_agree_on_first_input(inst):
-    """Same problem, same start: IPOPT (exact Hessian) and SQP (Gauss-Newton, piqp) reach
-    the same KKT point; the rotor limit and the ceiling are active there."""
+@pytest.mark.parametrize("backend,opts", [("casadi/sqpmethod+piqp", {}),
+                                          ("casadi/sqpmethod+hpipm", {"soft": False})])
+def test_ipopt_and_sqp_agree_on_first_input(inst, backend, opts):
+    """Same problem, same start: IPOPT (exact Hessian) and SQP (Gauss-Newton; piqp on the
+    soft problem, hpipm on the hard one, which has the same solution since the exact
+    penalty leaves the slacks at zero) reach the same KKT point; the rotor limit and the
+    ceiling are active there."""
     ip = make_controller("nmpc", inst, backend="casadi/ipopt", hessian="exact", settings="high")
-    sq = make_controller("nmpc", inst, backend="casadi/sqpmethod+piqp", settings="mid")
+    sq = make_controller("nmpc", inst, backend=backend, settings="mid", **opts)
     a, b = ip(0, inst.x0), sq(0, inst.x0)
     for out, tol in ((a, 1e-9), (b, 1e-6)):
         r = out.result
@@ -123,7 +127,10 @@ def test_ipopt_and_sqp_agree_on_first_input(inst):
         assert r.iterations >= 1 and r.success()
         assert r.solve_time > 0 and r.wall_time >= r.solve_time
     np.testing.assert_allclose(a.u, b.u, atol=1e-5, rtol=1e-6)
-    np.testing.assert_allclose(a.result.x, b.result.x, atol=1e-5)
+    Xa, Ua, _ = ip.problem.unpack(a.result.x)
+    Xb, Ub, _ = sq.problem.unpack(b.result.x)  # (the hard problem has no slacks)
+    np.testing.assert_allclose(Xa, Xb, atol=1e-5)
+    np.testing.assert_allclose(Ua, Ub, atol=1e-5)
     _, U, _ = sq.problem.unpack(b.result.x)
     G, lo, hi = inst.actuators.input_constraints()
     assert np.max(U @ G.T) > hi[0] - 1e-6 or np.min(U @ G.T) < lo[0] + 1e-6  # a rotor limit is active
@@ -171,19 +178,59 @@ def test_linear_plant_equals_lq_solution(inst, backend):
     np.testing.assert_allclose(X, Xq + x_eq, atol=1e-6)
 
 
-def test_warm_start_reduces_iterations(inst):
+WARM_CASES = [("casadi/ipopt", {}),
+              # sqpmethod with full steps or with second-order corrections; with the plain
+              # line search (the default) the warm multipliers raise the L1 merit's penalty
+              # and the Maratos effect costs iterations (measured 6 warm vs 4 cold), so
+              # there only the solution is compared (test_line_search_...)
+              ("casadi/sqpmethod+piqp", {"solver_options": {"max_iter_ls": 0}}),
+              ("casadi/sqpmethod+piqp", {"solver_options": {"second_order_corrections": True}})]
+
+
+@pytest.mark.parametrize("backend,opts", WARM_CASES)
+def test_warm_start_reduces_iterations(inst, backend, opts):
     """The second solve of a shifted problem needs fewer iterations from the shifted
     solution (primal and multipliers) than from the cold reference guess."""
-    for backend in ("casadi/sqpmethod+piqp", "casadi/ipopt"):
-        warm = make_controller("nmpc", inst, backend=backend)
-        cold = make_controller("nmpc", inst, backend=backend, warm_start="cold")
-        out0 = warm(0, inst.x0)
-        x1 = np.asarray(warm.problem.F(inst.x0, out0.u)).ravel()  # exactly the predicted state
-        w, c = warm(1, x1), cold(1, x1)
-        assert w.info["warm"] and not c.info["warm"]
-        assert w.result.status is Status.OPTIMAL and c.result.status is Status.OPTIMAL
-        assert w.result.iterations < c.result.iterations, (backend, w.result.iterations, c.result.iterations)
-        np.testing.assert_allclose(w.u, c.u, atol=1e-4)
+    warm = make_controller("nmpc", inst, backend=backend, **opts)
+    cold = make_controller("nmpc", inst, backend=backend, warm_start="cold", **opts)
+    out0 = warm(0, inst.x0)
+    x1 = np.asarray(warm.problem.F(inst.x0, out0.u)).ravel()  # exactly the predicted state
+    w, c = warm(1, x1), cold(1, x1)
+    assert w.info["warm"] and not c.info["warm"]
+    assert w.result.status is Status.OPTIMAL and c.result.status is Status.OPTIMAL
+    assert w.result.iterations < c.result.iterations, (backend, w.result.iterations, c.result.iterations)
+    np.testing.assert_allclose(w.u, c.u, atol=1e-4)
+
+
+def test_line_search_sqp_reaches_the_ipopt_solution_warm_and_cold(inst):
+    """The default sqpmethod (Gauss-Newton, line search) on the second, shifted problem:
+    warm- and cold-started it ends at IPOPT's solution (exact Hessian, cold)."""
+    sq = make_controller("nmpc", inst, backend="casadi/sqpmethod+piqp")
+    out0 = sq(0, inst.x0)
+    x1 = np.asarray(sq.problem.F(inst.x0, out0.u)).ravel()
+    w = sq(1, x1)
+    c = make_controller("nmpc", inst, backend="casadi/sqpmethod+piqp", warm_start="cold")(1, x1)
+    ip = make_controller("nmpc", inst, backend="casadi/ipopt", warm_start="cold", settings="high")(1, x1)
+    for out in (w, c, ip):
+        assert out.result.status is Status.OPTIMAL, out.result.message
+    assert w.info["warm"] and not c.info["warm"]
+    np.testing.assert_allclose(w.u, ip.u, atol=1e-4)
+    np.testing.assert_allclose(c.u, ip.u, atol=1e-4)
+
+
+def test_defaults_per_backend(inst):
+    """IPOPT is the default backend with the exact Hessian; SQP and RTI use Gauss-Newton
+    (RTI: full steps by definition); bad options are refused with a ValueError."""
+    d = make_controller("nmpc", inst)
+    assert d.backend == "casadi/ipopt" and d.hessian == "exact"
+    sq = make_controller("nmpc", inst, backend="casadi/sqpmethod+piqp")
+    assert sq.hessian == "gauss-newton"
+    rti = make_controller("nmpc_rti", inst, backend="casadi/sqpmethod+piqp")
+    assert rti.hessian == "gauss-newton"
+    with pytest.raises(ValueError, match="Gauss-Newton"):
+        make_controller("nmpc_rti", inst, backend="casadi/piqp", hessian="exact")
+    with pytest.raises(ValueError, match="hessian must be"):
+        make_controller("nmpc", inst, hessian="bfgs")
 
 
 def test_soft_bounds_record_slack_and_hard_infeasibility_falls_back():
