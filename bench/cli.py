@@ -235,10 +235,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, help="worker processes (processes executor / Dask LocalCluster)")
     p.add_argument("--scheduler", help="address of an existing Dask scheduler (implies --executor dask)")
     p.add_argument("--time-limit", type=float,
-                   help="seconds per run, overriding the suite's (default suite: 10, backend sweep 5; baseline: 15; "
+                   help="CPU seconds per run, overriding the suite's (default suite: 10, backend sweep 5; baseline: 15; "
                         "mpc: 0.25 s per planned step; ad-hoc runs: none); 0: no limit")
     p.add_argument("--isolate", action=argparse.BooleanOptionalAction, default=None,
-                   help="serial runs in a worker process killed at the hard deadline (1.5 x limit + 10 s); "
+                   help="serial runs in a worker process killed at the hard deadline (limit + max(5 s, limit / 2) of "
+                        "CPU time, or 3 x that of wall time); "
                         "default: on when a time limit is set")
     p.add_argument("--skip-after-timeouts", type=int, metavar="K",
                    help="skip a backend's remaining runs once it timed out K times (default suite: 2; mpc: 1; "

@@ -23,8 +23,13 @@ shared file system. A run whose worker dies repeatedly is recorded as "crashed".
 Every executor enforces the time limit cooperatively: the controller is asked for no new
 input after the limit, the run ends with status "timeout" (setup is not interruptible). A
 run's limit is its spec's ``time_limit`` (the suites set one per part), else the sweep's
-``time_limit``. The hard deadline (processes, isolated serial) is ``hard_deadline(limit)``
-= limit + max(``HARD_GRACE``, limit / 2): time for the setup and one last solve to end.
+``time_limit``. Limits count the CPU time of the process running the run (all its threads;
+workers run BLAS with one thread), not wall time: on a machine shared with other jobs a run
+gets the same verdict as on an idle one (on an idle machine the two agree for the
+single-threaded solvers here). The hard deadline (processes, isolated serial) is
+``hard_deadline(limit)`` = limit + max(``HARD_GRACE``, limit / 2) of the worker's CPU time
+(Linux, from /proc; elsewhere wall time), with a wall-clock backstop of ``WALL_BACKSTOP`` x
+that for a run blocked without using CPU.
 
 Resume: a spec whose run_id already has a row in the store is skipped (``rerun_failed``
 also redoes runs whose status is not "completed"; ``rerun`` redoes everything).
@@ -33,6 +38,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import pickle
 import re
@@ -55,6 +61,7 @@ RUN_STATUSES = ("completed", "diverged", "error", "timeout", "crashed", "skipped
 SEED_POS_STD = 0.05  # m, payload start perturbation per axis for seed > 0
 SEED_ANGLE_STD = 2.0  # deg, cable angle perturbation for seed > 0
 HARD_GRACE = 5.0  # s: least grace past the time limit before a worker is killed (see hard_deadline)
+WALL_BACKSTOP = 3.0  # a worker is also killed after this x its hard deadline of wall time
 THREAD_DEFAULTS = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
@@ -63,7 +70,8 @@ class RunTimeout(RuntimeError):
 
 
 class _Deadline:
-    """A controller proxy that refuses to act after its deadline (cooperative time limit)."""
+    """A controller proxy that refuses to act once the process' CPU time passed its
+    deadline (cooperative time limit, see the module docstring)."""
 
     def __init__(self, controller, deadline: float, limit: float) -> None:
         self._ctl, self._deadline, self._limit = controller, deadline, limit
@@ -72,14 +80,28 @@ class _Deadline:
         return getattr(self._ctl, name)
 
     def __call__(self, k: int, x):
-        if time.perf_counter() > self._deadline:
-            raise RunTimeout(f"time limit of {self._limit:g} s reached before step {k}")
+        if time.process_time() > self._deadline:
+            raise RunTimeout(f"time limit of {self._limit:g} s (CPU) reached before step {k}")
         return self._ctl(k, x)
 
 
 def hard_deadline(limit: float | None) -> float | None:
     """Seconds after which a worker busy with a run of time limit ``limit`` is killed."""
     return None if limit is None else float(limit) + max(HARD_GRACE, 0.5 * float(limit))
+
+
+_CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+def process_cpu_time(pid: int) -> float | None:
+    """CPU seconds (user + system, all threads) a live process has used, from
+    /proc/<pid>/stat; None where that is not available."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / _CLK_TCK  # utime, stime (fields 14, 15)
+    except (OSError, IndexError, ValueError):
+        return None
 
 
 def _limit(spec: RunSpec, default: float | None) -> float | None:
@@ -171,7 +193,7 @@ def execute_run(spec: RunSpec | dict, *, time_limit: float | None = None,
             kwargs["settings"] = spec.settings
         ctl = make_controller(spec.controller, inst, **kwargs)
         try:
-            runner = ctl if time_limit is None else _Deadline(ctl, t0 + time_limit, time_limit)
+            runner = ctl if time_limit is None else _Deadline(ctl, c0 + time_limit, time_limit)
             tr = simulate(inst, runner, substeps=spec.substeps, n_steps=spec.n_steps)
         finally:
             try:
@@ -424,7 +446,26 @@ class _Slot:
         self.spec: RunSpec | None = None
         self.ready = False  # set by its "ready" message, sent after the warm-up imports
         self.started = time.monotonic()
-        self.deadline = float("inf")
+        self.cpu0: float | None = None
+        self.hard: float | None = None
+
+    def begin(self, hard: float | None) -> None:
+        """Start the clocks of a new run with hard deadline ``hard`` (CPU s; None: none)."""
+        self.started, self.cpu0, self.hard = time.monotonic(), process_cpu_time(self.proc.pid), hard
+
+    def cpu_used(self) -> float:
+        """CPU seconds the worker used on its current run (NaN where /proc is missing)."""
+        cpu = process_cpu_time(self.proc.pid)
+        return float("nan") if cpu is None or self.cpu0 is None else cpu - self.cpu0
+
+    def overrun(self) -> bool:
+        """Past the hard deadline: the run's CPU time (wall time where /proc is missing) or
+        ``WALL_BACKSTOP`` x it of wall time."""
+        if self.hard is None:
+            return False
+        wall = time.monotonic() - self.started
+        cpu = self.cpu_used()
+        return (wall if math.isnan(cpu) else cpu) > self.hard or wall > WALL_BACKSTOP * self.hard
 
     def check_started(self, readable: bool) -> None:
         """Take the worker's "ready" message if it is there; a worker that dies while it
@@ -485,9 +526,7 @@ def _run_processes(todo, store, n_workers, time_limit, keep_traces, bar, run_fn=
                     _record(store, bar, skipped)
                 if s.ready and s.spec is None and queue:
                     s.spec = queue.pop(0)
-                    hard = hard_deadline(_limit(s.spec, time_limit))
-                    s.started = time.monotonic()
-                    s.deadline = s.started + hard if hard else float("inf")
+                    s.begin(hard_deadline(_limit(s.spec, time_limit)))
                     try:
                         s.submit((run_fn, s.spec.to_dict(), time_limit, keep_traces))
                     except (BrokenPipeError, OSError):
@@ -509,15 +548,16 @@ def _run_processes(todo, store, n_workers, time_limit, keep_traces, bar, run_fn=
                         failure = ("crashed", f"worker process died (exit code {s.proc.returncode})")
                 elif s.proc.poll() is not None:
                     failure = ("crashed", f"worker process died (exit code {s.proc.returncode})")
-                elif time.monotonic() > s.deadline:
-                    hard = hard_deadline(_limit(s.spec, time_limit))
-                    failure = ("timeout", f"killed after the hard deadline of {hard:g} s")
+                elif s.overrun():
+                    failure = ("timeout", f"killed after the hard deadline of {s.hard:g} s (CPU; "
+                                          f"{time.monotonic() - s.started:.1f} s wall)")
                 if res is not None:
                     _record(store, bar, res["row"], res.get("trace"))
                     s.spec = None
                 elif failure is not None:
-                    _record(store, bar, failed_row(s.spec, *failure, time_limit=time_limit,
-                                                   wall_time=time.monotonic() - s.started))
+                    row = failed_row(s.spec, *failure, time_limit=time_limit, wall_time=time.monotonic() - s.started)
+                    row["cpu_time"] = s.cpu_used()
+                    _record(store, bar, row)
                     s.kill()
                     s.spec = None
                     if queue:

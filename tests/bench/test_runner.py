@@ -146,9 +146,16 @@ def test_processes_executor_isolates_a_crashing_run(tmp_path):
 
 
 def hang_on_seed_one(spec, **kw):
-    """A run whose solver never returns (no Python bytecode runs to see a time limit)."""
+    """Seed 1: a solve that never returns, busy in compiled code (no Python bytecode of the
+    run sees its time limit); seed 2: one blocked without using CPU."""
     spec = RunSpec.from_dict(spec) if isinstance(spec, dict) else spec
     if spec.seed == 1:
+        import numpy as np
+
+        a = np.random.default_rng(0).normal(size=(200, 200))
+        while True:
+            a = np.tanh(a @ a)
+    if spec.seed == 2:
         time.sleep(3600)
     return execute_run(spec, **kw)
 
@@ -156,12 +163,14 @@ def hang_on_seed_one(spec, **kw):
 def test_isolated_serial_kills_a_hung_run(tmp_path, monkeypatch):
     import bench.runner as runner
 
-    monkeypatch.setattr(runner, "HARD_GRACE", 1.0)
-    specs = build_specs(scenario="t4.2-three-doors", controller="lqr", seeds="0,1,2", n_steps=20)
+    monkeypatch.setattr(runner, "HARD_GRACE", 1.0)  # hard deadline: 2 + 1 = 3 s of the worker's CPU time
+    monkeypatch.setattr(runner, "WALL_BACKSTOP", 4.0)  # ... or 12 s of wall time (the blocked run)
+    specs = build_specs(scenario="t4.2-three-doors", controller="lqr", seeds="0,1,2,3", n_steps=20)
     run_sweep(specs, tmp_path, isolate=True, time_limit=2.0, run_fn=hang_on_seed_one, progress=False)
     rows = Store(tmp_path).rows()
-    assert [rows[s.run_id]["status"] for s in specs] == ["completed", "timeout", "completed"]
-    assert "hard deadline" in rows[specs[1].run_id]["message"]
+    assert [rows[s.run_id]["status"] for s in specs] == ["completed", "timeout", "timeout", "completed"]
+    for s in specs[1:3]:
+        assert "hard deadline" in rows[s.run_id]["message"]
     assert Store(tmp_path).environment()["executor"] == "serial (isolated worker process)"
 
 

@@ -64,6 +64,21 @@ def test_time_limit_is_not_part_of_the_run_id():
     assert hard_deadline(None) is None and hard_deadline(4.0) == 9.0 and hard_deadline(30.0) == 45.0
 
 
+def test_worker_cpu_time_from_proc_matches_the_process_clock():
+    import os
+    import time
+
+    from bench.runner import process_cpu_time
+
+    t0 = time.process_time()
+    while time.process_time() - t0 < 0.3:  # burn some CPU so both clocks move
+        sum(i * i for i in range(10_000))
+    cpu = process_cpu_time(os.getpid())
+    if cpu is None:
+        pytest.skip("no /proc on this system: the hard deadline falls back to wall time")
+    assert abs(cpu - time.process_time()) < 0.05  # two readings of one counter (clock ticks of 10 ms)
+
+
 def test_a_spec_time_limit_ends_the_run_as_a_timeout():
     spec = RunSpec("t4.2-three-doors", "lqr", n_steps=50, time_limit=1e-9)
     row = execute_run(spec, keep_trace=False)["row"]
