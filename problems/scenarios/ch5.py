@@ -134,17 +134,35 @@ register(Scenario(
     **_COMMON,
 ))
 # beyond the thesis: three quads (azel convention, cables at 45 deg elevation, 120 deg apart),
-# the spiral with section 5.4.1's wall; weights extended per quad as for two. It starts on
-# the reference: from (0, 0, 0), 1 m off, the LMPC's first moves (thrust of quad 1 at its
-# lower limit, cable 1 swinging below the horizontal) leave the linear model's validity and
-# the plant diverges within 2 s (measured at N = 50), as the saturated LQR does.
+# section 5.4.1's spiral, start and wall; weights extended per quad as for two. See
+# THREE_CABLE_BANDS for the cable-angle bounds and why they are needed.
+THREE_AZIMUTHS = {1: 180.0, 2: -60.0, 3: 60.0}  # deg, the computed trim of system "three"
+THREE_ELEVATION = 45.0  # deg
+#: Cable-angle bounds of the three-quad LMPC scenario: section 5.4.1's two bands, by role,
+#: about each cable's operating angles: +-5 deg on the elevation (the angle that tilts the
+#: cable towards or away from the payload's vertical, beta's role in 5.4.1) and +-2 deg on
+#: the azimuth (the sideways swing, alpha's role). Why bounds at all: the thesis' LMPC
+#: bounds the cable angles to keep the plant where its linearisation about the trim holds.
+#: Without them (attitudes only, as first registered) the LMPC from (0, 0, 0), 1 m off
+#: the reference, drove quad 1's thrust to its lower limit and cable 1 below the
+#: horizontal: its one-step prediction error reached 0.43 (m, rad) within 50 steps and the
+#: plant diverged at step 85 (the LQR, knowing no bounds, at step 250). With the bands the
+#: prediction error stays below 3e-3 and the LMPC completes (measured, N = 50, piqp). The
+#: horizontal force the payload needs comes from the elevations (three in-plane directions
+#: 120 deg apart span the plane), so the +-2 deg azimuth band does not cap it the way
+#: alpha's band caps the two-quad case across its formation: the 10 s spiral is kept.
+THREE_CABLE_BANDS = {
+    **{f"alpha{k}": (a - 2.0, a + 2.0) for k, a in THREE_AZIMUTHS.items()},
+    **{f"beta{k}": (THREE_ELEVATION - 5.0, THREE_ELEVATION + 5.0) for k in THREE_AZIMUTHS},
+}
 register(Scenario(
     name="x5-three-spiral",
-    description="Beyond the thesis: three quads on the spiral, starting on it, wall x >= -0.5, "
-                "attitudes within +-20 deg, rotor limits; LMPC vs saturated LQR",
-    system="three", reference="spiral", duration=30.0,
+    description="Beyond the thesis: three quads on the spiral from (0,0,0), wall x >= -0.5, "
+                "cable angles +-2 (azimuth) / +-5 (elevation) deg, attitudes within +-20 deg, "
+                "rotor limits; LMPC and NMPC vs saturated LQR",
+    system="three", reference="spiral", start=(0.0, 0.0, 0.0), duration=30.0,
     Q=(100, 1, 100, 1, 100, 1) + (1,) * 30, R=(0.01, 0.1, 0.1, 0.1) * 3,
-    state_bounds={"xP": (-0.5, None),
+    state_bounds={"xP": (-0.5, None), **THREE_CABLE_BANDS,
                   **{f"{a}{k}": (-20.0, 20.0) for k in (1, 2, 3) for a in ("phi", "theta")}},
-    controllers=("lmpc", "lqr"), table="", horizon=50,
+    controllers=("lmpc", "nmpc", "lqr"), table="", horizon=50,
 ))

@@ -1,0 +1,87 @@
+"""Chapter 5's findings beyond the controller itself: why the saturated LQR fails on the
+5.4.1 spiral, and the three-quad scenario's cable bands (problems/scenarios/ch5.py)."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from bench.metrics import run_metrics
+from bench.sim import simulate
+from problems.controllers import make_controller
+from problems.scenarios import get_scenario
+from problems.scenarios.ch5 import THREE_AZIMUTHS, THREE_ELEVATION
+
+pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
+
+
+def _lqr(scenario, n_steps, **changes):
+    inst = dataclasses.replace(get_scenario(scenario), **changes).build()
+    trace = simulate(inst, make_controller("lqr", inst), n_steps=n_steps)
+    return inst, trace
+
+
+@pytest.mark.parametrize("saturated", [True, False])
+def test_lqr_on_the_541_spiral_diverges_from_the_start_error_not_from_saturation(saturated):
+    """1 m from the reference, the LQR swings cable 1 out of the +-5 deg band and the plant
+    diverges whether or not the rotors saturate; 0.1 m off, the same LQR tracks."""
+    inst, trace = _lqr("t5.1-spiral", 60, rotor_limits=saturated)
+    assert trace.status == "diverged" and trace.n_steps < 30
+    beta1 = np.degrees(trace.x[:15, inst.system.x_index("beta1")])
+    assert beta1.max() > 60.0  # the band is [40, 50] deg
+    near = dataclasses.replace(get_scenario("t5.1-spiral"), start=(0.9, 0.0, 0.0), rotor_limits=saturated)
+    inst = near.build()
+    trace = simulate(inst, make_controller("lqr", inst), n_steps=300)
+    assert trace.status == "completed"
+    assert run_metrics(inst, trace)["max_tracking_error"] < 0.2
+
+
+def test_saturated_lqr_crosses_the_eights_wall():
+    """The LQR knows no state constraint: it follows the eight through the wall x >= -0.4."""
+    inst, trace = _lqr("t5.1-eight", None)
+    assert trace.status == "completed"
+    assert run_metrics(inst, trace)["max_state_violation"] > 0.5
+
+
+def test_three_quad_cable_bands_are_centred_on_the_computed_trim():
+    inst = get_scenario("x5-three-spiral").build()
+    s, xt = inst.system, inst.trim.x
+    lo, hi = (np.degrees(b) for b in inst.state_bounds)
+    for k, az in THREE_AZIMUTHS.items():
+        for name, centre, half in (("alpha", az, 2.0), ("beta", THREE_ELEVATION, 5.0)):
+            i = s.x_index(f"{name}{k}")
+            assert np.degrees(xt[i]) == pytest.approx(centre, abs=1e-6)
+            assert (lo[i], hi[i]) == pytest.approx((centre - half, centre + half))
+    np.testing.assert_allclose(inst.x0[0:6:2], 0.0)
+
+
+def _three_quad_lmpc(with_bands: bool, n_steps: int):
+    sc = get_scenario("x5-three-spiral")
+    if not with_bands:
+        sc = dataclasses.replace(sc, state_bounds={k: v for k, v in sc.state_bounds.items()
+                                                   if not k.startswith(("alpha", "beta"))})
+    inst = sc.build()
+    ctl = make_controller("lmpc", inst, backend="piqp", N=30)
+    try:
+        trace = simulate(inst, ctl, n_steps=n_steps)
+    finally:
+        ctl.close()
+    ocp = ctl.ocp  # the one-step error of the LMPC's own model on the plant's path
+    dx, du = trace.x[:-1] - ocp.x_trim, trace.u_applied - ocp.u_trim
+    pred = ocp.x_trim + dx @ ocp.A.T + du @ ocp.B.T
+    err = np.abs(pred - trace.x[1:])[:, 0::2]  # positions and angles
+    return inst, ctl, trace, float(np.nanmax(err))
+
+
+def test_three_quad_lmpc_from_the_origin_stays_where_its_model_holds():
+    """With the cable bands the LMPC's one-step prediction stays accurate on the approach
+    from (0, 0, 0); without them the same 40 steps leave the linear model's validity."""
+    inst, ctl, trace, err = _three_quad_lmpc(True, 40)
+    m = run_metrics(inst, trace)
+    assert trace.status == "completed" and m["n_failures"] == 0
+    assert m["max_input_violation"] < 1e-9
+    assert max(i["n_active_state"] for i in ctl.log) > 0  # the bands are in play
+    assert err < 1e-2
+    slack = max(i["max_slack"] for i in ctl.log)
+    assert m["max_state_violation"] <= slack + err + 1e-6
+    _, _, trace_free, err_free = _three_quad_lmpc(False, 40)
+    assert err_free > 10 * err and err_free > 0.05
