@@ -35,28 +35,32 @@ Backends (stable names, the ``backend`` argument):
   with gcc -O1 had not finished compiling after 10 minutes (N = 20) and was abandoned.
   warm_start_init_point is not set: with it the cold first solve fails.
 - ``casadi/sqpmethod+<qp>``: CasADi's SQP with the QP plugin <qp>, Gauss-Newton Hessian
-  by default (convex QPs), globalised by sqpmethod's line search on its L1 merit (up to
-  ``SQP_MAX_ITER_LS`` backtracks) and capped at ``SQP_MAX_ITER`` iterations; an iterate
-  at the cap is recorded as MAX_ITER and applied if feasible to ``accept_tol`` (a
-  dynamically feasible plan, as an RTI iterate is). Measured (t5.2-spiral, N = 50,
-  piqp): with the line search the cold first step converges (64 iterations), the next
-  approach steps reach primal residual ~1e-6 but not the dual tolerance within 100
-  (Gauss-Newton's linear rate is near 1 there). The line search costs iterations near the
-  solution when warm-started with multipliers (the Maratos effect: the L1 merit's penalty
-  is the largest multiplier; one quad, N = 8: 6 iterations warm vs 4 cold, full steps 3);
-  ``second_order_corrections`` removes that (3) but far from the reference made every step
-  worse (50 iterations, infeasible, 20 s each), so it is off. The exact Hessian needs
-  convexification for these QP solvers: "regularize" crawls (steps ~1e-2),
-  "eigen-reflect"/"eigen-clip" end after one iteration with CasADi failing in stats()
-  ("basic_string: construction from null"). Per-QP cost at N = 50 (load ~10 on 2 cores):
-  piqp ~0.13 s, hpipm (soft=False) ~1 s, osqp > 2 min for the first step; so only piqp
-  completes 1500-step runs in reasonable time. Measured earlier on the
+  by default (convex QPs), damped by sqpmethod's line search on its L1 merit with at most
+  ``SQP_MAX_ITER_LS`` = 5 backtracks (steps >= 0.8^5 = 0.33), capped at ``SQP_MAX_ITER``
+  iterations; an iterate at the cap is recorded as MAX_ITER and applied if feasible to
+  ``accept_tol`` (a dynamically feasible plan, as an RTI iterate is). Why 5, measured with
+  piqp: t5.2-spiral, N = 50, the first 8 approach steps: full steps 2-cycle (above); 30
+  backtracks converge the first step (64 iterations) but then stall at the cap with the
+  dual residual at 5-10 (steps down to 1e-3: the merit's penalty is the largest multiplier,
+  ~1e4, so second-order gap increases veto good steps, the Maratos effect); 5 backtracks
+  converge 7 of the 8 steps (36-47 iterations; the 8th at the cap of 50 with dual residual
+  1.2e-6). One quad from (-1, 1.5, 0), N = 20: full steps 21 iterations, 30 backtracks
+  max_iter 100, 5 backtracks 25. Warm starts with multipliers still pay for the merit (one
+  quad, N = 8: 5 iterations warm vs 4 cold; full steps 3): ``second_order_corrections``
+  removes that (3) but far from the reference made every step worse (50 iterations,
+  infeasible, 20 s each), so it is off. The exact Hessian needs convexification for these
+  QP solvers: "regularize" crawls (steps ~1e-2), "eigen-reflect"/"eigen-clip" end after
+  one iteration with CasADi failing in stats() ("basic_string: construction from null").
+  Per-QP cost at N = 50 (load ~10 on 2 cores):
+  piqp ~0.1 s, hpipm (soft=False) ~0.1 s (18 iterations; 1 s at iter_max 200 with the
+  complementarity tolerance at 1e-8, see ``qp_options``), osqp: the first step (50
+  iterations) unfinished after 100 s. Measured earlier (session 1) on the
   constrained NMPC QPs (one quad N=8 and two quads N=20, rotor rows + state bounds):
   works: piqp (right, fastest: 2 ms / 12 ms per QP), qpoases (right, slow: 0.3 s /
   72 s cold), nlpsol (IPOPT as the QP solver: right, slow), hpipm (only with hard bounds,
   ``soft=False``: CasADi's hpipm interface admits no controls at the terminal stage, where
-  our terminal slacks sit; 1.9 s per QP at N=50); osqp (right to ~1e-7 but hits max_iter
-  at eps 1e-8: 0.8 s / 5.6 s). Unusable: qrqp (returns "success" with a state bound
+  our terminal slacks sit; 1.9 s per QP at N=50 before the tolerance fix above); osqp
+  (right to ~1e-7 but hits max_iter at eps 1e-8: 0.8 s / 5.6 s). Unusable: qrqp (returns "success" with a state bound
   violated by 0.05 and the objective 3x too low whenever state bounds and the rotor rows
   are both present; fine without state bounds), highs (QP primal right, but inside
   sqpmethod the iteration stalls at dual residual ~55: Search_Direction_Becomes_Too_Small),
@@ -99,9 +103,12 @@ from solvers.types import QPResult, Status, get_profile
 #: QP plugins of CasADi's conic interface that sqpmethod / the RTI step may use.
 QP_PLUGINS = ("qrqp", "osqp", "proxqp", "highs", "daqp", "qpoases", "piqp", "ipqp", "hpipm",
               "superscs", "fatrop", "clp", "nlpsol")
-NLP_TOL = {"default": 1e-6}
+NLP_TOL = {"default": 1e-6}  # profiles without eps_abs: the suite's explicit NMPC default
 SQP_MAX_ITER = 50  # sqpmethod's iteration cap (nmpc); an unconverged but feasible iterate is applied (accept_tol)
-SQP_MAX_ITER_LS = 30  # backtracking steps of sqpmethod's line search (factor 0.8 each: down to 1e-3)  # profiles without eps_abs: the suite's explicit NMPC default
+#: backtracks of sqpmethod's line search (factor 0.8 each), so a step is never below 0.33:
+#: enough damping to break Gauss-Newton's 2-cycle, too little for the Maratos-inflated L1
+#: merit to shrink the steps to nothing (see the module docstring)
+SQP_MAX_ITER_LS = 5
 
 _IPOPT_STATUS = {
     "Solve_Succeeded": Status.OPTIMAL,
@@ -227,8 +234,8 @@ class NMPCController(Controller):
     """Nonlinear MPC solved to convergence every step (see the module docstring).
 
     Options (keyword arguments of make_controller):
-    N or horizon (default the scenario's), hessian ("gauss-newton" | "exact"; fatrop is
-    always exact), model ("nonlinear" | "linear": the exact ZOH linearisation about the
+    N or horizon (default the scenario's), hessian ("gauss-newton" | "exact"; default
+    exact for IPOPT, Gauss-Newton for SQP and RTI; fatrop is always exact), model ("nonlinear" | "linear": the exact ZOH linearisation about the
     trim), substeps (RK4 steps per sample, 1), state_bounds (True: the scenario's),
     soft (True, as the LMPC: exact-penalty slacks on the state bounds; False: hard; or a
     mask over the state), rho (1e4, the LMPC's), 

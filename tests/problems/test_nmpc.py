@@ -181,7 +181,7 @@ def test_linear_plant_equals_lq_solution(inst, backend):
 WARM_CASES = [("casadi/ipopt", {}),
               # sqpmethod with full steps or with second-order corrections; with the plain
               # line search (the default) the warm multipliers raise the L1 merit's penalty
-              # and the Maratos effect costs iterations (measured 6 warm vs 4 cold), so
+              # and the Maratos effect costs iterations (measured 5 warm vs 4 cold), so
               # there only the solution is compared (test_line_search_...)
               ("casadi/sqpmethod+piqp", {"solver_options": {"max_iter_ls": 0}}),
               ("casadi/sqpmethod+piqp", {"solver_options": {"second_order_corrections": True}})]
