@@ -20,6 +20,18 @@ replaces them: cvxpy sets OSQP to 1e-5 with polishing and 10 000 iterations, SCS
 ProxQP to 1e-8 and QPALM to 1e-8 / 1e-9; qpsolvers and the native APIs leave the library
 defaults, which is what qpbenchmark runs. The "default" profile is then the library's own
 defaults whatever the layer.
+
+With these options the suite's qpsolvers/* backends and qpbenchmark agree on every QP of
+an exported closed-loop set (``cablebench export --qpbenchmark``) but for two reasons that
+options cannot remove, both in how the QP reaches the solver (measured on 20 exported QPs,
+low profile): ECOS is handed the equivalent QP without rows whose bound is infinite
+(``FiniteForm``), where qpbenchmark hands qpsolvers the infinite bounds and qpsolvers
+refuses them for ECOS ("ECOS does not handle infinite values"), so the suite solves QPs
+qpbenchmark records as not found; and qpbenchmark's dense test set gives ProxQP dense
+matrices, i.e. proxsuite's dense variant, where the suite's ProxQP gets sparse ones (the
+sparse variant): with the same options, on one 920-variable LQ tracking QP the sparse
+variant stops at "primal infeasible" after 177 iterations, the dense one solves it in 208
+(on qpbenchmark's sparse test set both sides use the sparse variant and agree).
 """
 from __future__ import annotations
 
