@@ -238,7 +238,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="CPU seconds per run, overriding the suite's (default suite: 10, backend sweep 5; baseline: 15; "
                         "mpc: 0.25 s per planned step; ad-hoc runs: none); 0: no limit")
     p.add_argument("--isolate", action=argparse.BooleanOptionalAction, default=None,
-                   help="serial runs in a worker process killed at the hard deadline (limit + max(5 s, limit / 2) of "
+                   help="serial runs in a worker process killed at the hard deadline (limit + max(2 s, limit / 5) of "
                         "CPU time, or 3 x that of wall time); "
                         "default: on when a time limit is set")
     p.add_argument("--skip-after-timeouts", type=int, metavar="K",

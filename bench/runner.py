@@ -27,9 +27,11 @@ run's limit is its spec's ``time_limit`` (the suites set one per part), else the
 workers run BLAS with one thread), not wall time: on a machine shared with other jobs a run
 gets the same verdict as on an idle one (on an idle machine the two agree for the
 single-threaded solvers here). The hard deadline (processes, isolated serial) is
-``hard_deadline(limit)`` = limit + max(``HARD_GRACE``, limit / 2) of the worker's CPU time
+``hard_deadline(limit)`` = limit + max(``HARD_GRACE``, limit / 5) of the worker's CPU time
 (Linux, from /proc; elsewhere wall time), with a wall-clock backstop of ``WALL_BACKSTOP`` x
-that for a run blocked without using CPU.
+that for a run blocked without using CPU. The grace is short on purpose: a run still in its
+solve at the limit is a timeout either way (the next step's check ends it); waiting longer
+only keeps its partial trace.
 
 Resume: a spec whose run_id already has a row in the store is skipped (``rerun_failed``
 also redoes runs whose status is not "completed"; ``rerun`` redoes everything).
@@ -60,7 +62,7 @@ FINISHED_OK = {"completed"}
 RUN_STATUSES = ("completed", "diverged", "error", "timeout", "crashed", "skipped")
 SEED_POS_STD = 0.05  # m, payload start perturbation per axis for seed > 0
 SEED_ANGLE_STD = 2.0  # deg, cable angle perturbation for seed > 0
-HARD_GRACE = 5.0  # s: least grace past the time limit before a worker is killed (see hard_deadline)
+HARD_GRACE = 2.0  # s: least grace past the time limit before a worker is killed (see hard_deadline)
 WALL_BACKSTOP = 3.0  # a worker is also killed after this x its hard deadline of wall time
 THREAD_DEFAULTS = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
@@ -87,7 +89,7 @@ class _Deadline:
 
 def hard_deadline(limit: float | None) -> float | None:
     """Seconds after which a worker busy with a run of time limit ``limit`` is killed."""
-    return None if limit is None else float(limit) + max(HARD_GRACE, 0.5 * float(limit))
+    return None if limit is None else float(limit) + max(HARD_GRACE, 0.2 * float(limit))
 
 
 _CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100

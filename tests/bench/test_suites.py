@@ -61,7 +61,7 @@ def test_time_limit_is_not_part_of_the_run_id():
     a = RunSpec("t4.2-three-doors", "lqr")
     assert dataclasses.replace(a, time_limit=3.0).run_id == a.run_id == "38137458ebfd"
     assert RunSpec.from_dict(dataclasses.replace(a, time_limit=3.0).to_dict()).time_limit == 3.0
-    assert hard_deadline(None) is None and hard_deadline(4.0) == 9.0 and hard_deadline(30.0) == 45.0
+    assert hard_deadline(None) is None and hard_deadline(4.0) == 6.0 and hard_deadline(30.0) == 36.0
 
 
 def test_worker_cpu_time_from_proc_matches_the_process_clock():
