@@ -71,6 +71,13 @@ Backends (stable names, the ``backend`` argument):
   CasADi conic plugin <qp> per control step (one Jacobian evaluation per step, where
   sqpmethod with max_iter=1 evaluates it twice).
 
+Closed loop, Table 5.2 (N = 50, 1500 steps, compiled=True, load 7-14 on 2 cores; the
+figures in the session-2 report): IPOPT completes both scenarios without a failed solve
+(median 0.35/0.56 s per step, 2 iterations); sqpmethod+hpipm (soft=False) 0 (eight) and 6
+(spiral) MAX_ITER steps, all in the approach and applied; sqpmethod+piqp 9 on the spiral
+(session 1, full steps: 58, 57 of them not applied); nmpc_rti+piqp 2-3. All reach the same
+payload RMSE to 4 digits; the failures sit in the first 1.2 s.
+
 Accuracy profiles (``settings``) map to one tolerance for every backend, set explicitly
 (never the solvers' defaults, which differ): "default" and "mid" 1e-6, "low" 1e-3,
 "high" 1e-9; IPOPT's tol, constr_viol_tol, dual_inf_tol, compl_inf_tol; sqpmethod's
