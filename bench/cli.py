@@ -239,7 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "mpc: 0.25 s per planned step; ad-hoc runs: none); 0: no limit")
     p.add_argument("--isolate", action=argparse.BooleanOptionalAction, default=None,
                    help="serial runs in a worker process killed at the hard deadline (limit + max(2 s, limit / 5) of "
-                        "CPU time, or 3 x that of wall time); "
+                        "CPU time, or 10 x that of wall time); "
                         "default: on when a time limit is set")
     p.add_argument("--skip-after-timeouts", type=int, metavar="K",
                    help="skip a backend's remaining runs once it timed out K times (default suite: 2; mpc: 1; "

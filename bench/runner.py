@@ -63,7 +63,8 @@ RUN_STATUSES = ("completed", "diverged", "error", "timeout", "crashed", "skipped
 SEED_POS_STD = 0.05  # m, payload start perturbation per axis for seed > 0
 SEED_ANGLE_STD = 2.0  # deg, cable angle perturbation for seed > 0
 HARD_GRACE = 2.0  # s: least grace past the time limit before a worker is killed (see hard_deadline)
-WALL_BACKSTOP = 3.0  # a worker is also killed after this x its hard deadline of wall time
+WALL_BACKSTOP = 10.0  # a worker is also killed after this x its hard deadline of wall time (verdicts
+#   stay CPU-based while the worker gets at least a tenth of a core)
 THREAD_DEFAULTS = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
