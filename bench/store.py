@@ -169,7 +169,9 @@ class Store:
             self.write_table()
 
     def write_table(self) -> Path:
-        df = self.table()
+        """Rewrite runs.csv from rows/*.json, the source of truth: re-read from disk, so that
+        several processes sweeping into one store each write the union of all their rows."""
+        df = self.table(reload=True)
         path = atomic_write(self.root / self.TABLE, lambda f: f.write(df.to_csv(index=False).encode()))
         try:
             import pyarrow  # noqa: F401  (optional: no heavy dependency is added for this)

@@ -76,6 +76,17 @@ def test_rows_are_the_record_and_the_table_a_view(tmp_path):
     assert json.loads((tmp_path / "rows" / "a1.json").read_text())["rmse_x"] == 0.1
 
 
+def test_two_writers_into_one_store_keep_every_row(tmp_path):
+    """Two sweeps (two processes) writing into one --out: each one's table holds both's rows."""
+    first, second = Store(tmp_path, table_interval=0.0), Store(tmp_path, table_interval=0.0)
+    first.rows(), second.rows()  # both loaded the (empty) store before either wrote
+    first.add(_row("a1"))
+    second.add(_row("b22"))
+    assert sorted(pd.read_csv(tmp_path / "runs.csv")["run_id"]) == ["a1", "b22"]
+    first.add(_row("c333"))
+    assert sorted(pd.read_csv(tmp_path / "runs.csv")["run_id"]) == ["a1", "b22", "c333"]
+
+
 def test_nan_and_numpy_values_survive(tmp_path):
     st = Store(tmp_path)
     st.add(_row("n1", rmse_y=float("nan"), n=np.int64(3), v=np.float32(0.5)))
