@@ -39,6 +39,12 @@ def run_metrics(inst: ScenarioInstance, trace: Trace) -> dict:
         "rmse_x": float(rmse[0]), "rmse_y": float(rmse[1]), "rmse_z": float(rmse[2]),
         "max_tracking_error": _stat(np.linalg.norm(err, axis=1), np.max),
     }
+    for name, t0, t1 in inst.scenario.rmse_windows:  # NaN where the run did not reach the window
+        win = err[int(round(t0 / inst.dt)): int(round(t1 / inst.dt)) + 1]
+        full = trace.n_steps >= int(round(t1 / inst.dt))
+        r = np.sqrt(np.mean(win**2, axis=0)) if full and len(win) else np.full(3, np.nan)
+        for a, v in zip("xyz", r):
+            out[f"rmse_{a}_{name}"] = float(v)
     for k in range(s.n_quads):
         for name in (f"alpha{k + 1}", f"beta{k + 1}", f"phi{k + 1}", f"theta{k + 1}", f"psi{k + 1}"):
             col = deg(q[:, s.q_index(name)])

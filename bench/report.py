@@ -231,12 +231,17 @@ def thesis_tables(df, store: Store | None = None) -> tuple[str, list[dict]]:
                 else:
                     cells += ["not run", "", "", "", "", ""]
                 rows.append(cells)
+                for name, t0, t1 in sc.rmse_windows if r is not None else ():
+                    rows.append([f"{c}, {name} {t0:g}-{t1:g} s", *cells[1:4],
+                                 *[_f(r.get(f"rmse_{a}_{name}")) for a in "xyz"], *cells[7:]])
             if not rows:
                 continue
             parts.append(f"**{sc.name}** — {sc.description}\n")
             parts.append(md_table(["controller", "thesis x", "thesis y", "thesis z", "suite x", "suite y",
                                    "suite z", "backend", "steps", "status"], rows))
             parts.append("\n" + _ordering(sc, canon, store, table, orderings) + "\n")
+            for name, t0, t1 in sc.rmse_windows:
+                parts.append(_window_ordering(sc, canon, name, t0, t1, table, orderings) + "\n")
     return "\n".join(parts) + "\n", orderings
 
 
@@ -271,6 +276,24 @@ def _ordering(sc, canon: dict, store: Store | None, table: str, orderings: list)
     vals = ", ".join(f"{c} {ours[c]:.4f}" for c in s_order)
     return (f"Ordering by mean RMSE over the axes: thesis {' < '.join(t_order)}; suite {' < '.join(s_order)} "
             f"({vals}; over {basis}) — **{'holds' if holds else 'does not hold'}**.")
+
+
+def _window_ordering(sc, canon: dict, name: str, t0: float, t1: float, table: str, orderings: list) -> str:
+    """The thesis' ordering checked on one of the scenario's RMSE windows (stored metrics)."""
+    th_mean = {c: float(np.mean(v)) for c, v in sc.thesis.items()}
+    ours = {c: float(np.mean([float(r.get(f"rmse_{a}_{name}", np.nan)) for a in "xyz"]))
+            for c, r in canon.items() if c in th_mean}
+    ours = {c: v for c, v in ours.items() if np.isfinite(v)}
+    if len(ours) < 2:
+        return f"(ordering over the {name} window not comparable: fewer than two runs reach {t1:g} s)"
+    t_order, s_order = sorted(ours, key=th_mean.get), sorted(ours, key=ours.get)
+    holds = t_order == s_order
+    basis = f"the {name} window {t0:g}-{t1:g} s"
+    orderings.append({"table": table, "scenario": sc.name, "thesis": t_order, "suite": s_order,
+                      "holds": holds, "basis": basis})
+    vals = ", ".join(f"{c} {ours[c]:.4f}" for c in s_order)
+    return (f"Over {basis}: thesis {' < '.join(t_order)}; suite {' < '.join(s_order)} ({vals}) — "
+            f"**{'holds' if holds else 'does not hold'}**.")
 
 
 def _problem_title(g) -> str:

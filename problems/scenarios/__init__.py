@@ -87,6 +87,15 @@ class Scenario:
     thesis: dict = field(default_factory=dict)  # controller -> (rmse_x, rmse_y, rmse_z) as printed
     table: str = ""
     horizon: int = 50  # default prediction horizon for receding-horizon controllers
+    # extra RMSE windows (name, t0, t1) in s, reported beside the full-run RMSE: where the
+    # thesis' values cannot cover the whole run (e.g. an approach from far away)
+    rmse_windows: tuple[tuple[str, float, float], ...] = ()
+
+    def __post_init__(self) -> None:
+        for w in self.rmse_windows:
+            if len(w) != 3 or not (0.0 <= float(w[1]) < float(w[2]) <= self.duration):
+                raise ValueError(f"scenario {self.name!r}: rmse_windows entry {w!r} must be "
+                                 f"(name, t0, t1) with 0 <= t0 < t1 <= duration ({self.duration:g} s)")
 
     def build(self) -> "ScenarioInstance":
         return ScenarioInstance(self)

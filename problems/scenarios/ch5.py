@@ -95,6 +95,10 @@ BOUNDS_T52 = {
 }  # L1235
 SPIRAL_PERIOD_541 = 15.0  # s: the +-2 deg alpha band allows at most g tan(2 deg) = 0.34 m/s^2 in y
 THRUST_DISTURBANCE = Disturbance("thrust", 1.5, start=20.0, quad=None)  # L1233, our reading
+# Table 5.2's RMSE window is not printed: its mm-level values cannot include the ~1.8 m
+# approach, so the suite reports, beside the whole run, the converged undisturbed part and
+# the disturbed part (our choice of windows: 10 s settles the approach in every run measured)
+T52_WINDOWS = (("converged", 10.0, 20.0), ("disturbed", 20.0, 30.0))
 
 _COMMON = dict(system="two-single", cable_angles_deg=CABLES, duration=30.0, Q=Q_TWO, R=R_TWO,
                horizon=50)
@@ -122,6 +126,7 @@ register(Scenario(
     reference="spiral", start=(-1.0, 1.5, 0.0), state_bounds=BOUNDS_T52,
     disturbances=(THRUST_DISTURBANCE,), controllers=("nmpc", "lmpc"), table="5.2",
     thesis={"nmpc": (0.0052, 0.0032, 0.00152), "lmpc": (0.0054, 0.0042, 0.00331)},
+    rmse_windows=T52_WINDOWS,
     **_COMMON,
 ))
 register(Scenario(
@@ -131,6 +136,7 @@ register(Scenario(
     reference="eight", start=(-1.0, 1.5, 0.0), state_bounds=BOUNDS_T52,
     disturbances=(THRUST_DISTURBANCE,), controllers=("nmpc", "lmpc"), table="5.2",
     thesis={"nmpc": (0.00125, 0.00172, 0.00241), "lmpc": (0.0024, 0.0073, 0.0027)},
+    rmse_windows=T52_WINDOWS,
     **_COMMON,
 ))
 # beyond the thesis: three quads (azel convention, cables at 45 deg elevation, 120 deg apart),
