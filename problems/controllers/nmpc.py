@@ -32,8 +32,24 @@ Backends (stable names, the ``backend`` argument):
   Jacobian 0.56 s, fatrop's own search-direction computation 0.03 s: ~98 % is CasADi's AD
   of the MX graph. ``expand=True`` (the NLP in SX; the default here) halves it (1.55 s,
   Hessian 190 ms per evaluation; build 24 s at N = 20); jit-compiling the NLP derivatives
-  with gcc -O1 had not finished compiling after 10 minutes (N = 20) and was abandoned.
-  warm_start_init_point is not set: with it the cold first solve fails.
+  with gcc -O1 had not finished compiling after 10 minutes (N = 20) and was abandoned;
+  the NLP written with ``F.map(N)`` instead of N calls is no cheaper (N = 50, MX: Hessian
+  671 ms, Jacobian 171 ms per evaluation) and its jit compile too had not finished after
+  8 minutes. No multiplier warm start exists: fatrop 1.1.8 has no warm_start_init_point
+  ("Fatrop option not supported"), and CasADi's interface passes fatrop the primal guess
+  only (get_initial_xk/uk; lam_g0/lam_x0 are ignored) and creates a new fatrop solver per
+  call. What is left is the barrier: a shifted guess is started by a second instance with
+  ``FATROP_WARM`` (mu_init 1e-4, bound_push = bound_frac = 1e-6; the cold start keeps
+  fatrop's defaults). Measured on t5.2-spiral, N = 20, the IPOPT closed loop's shifted
+  plan as the guess: step 200 (tracking) 9 -> 5 iterations (0.83 -> 0.51 s; mu_init 1e-5
+  and pushes 1e-7 also 5), step 30 (approach) 26 -> 13 (mu_init 1e-3 alone: 23; 1e-6 and
+  pushes 1e-8: 17), step 5 (approach) 186 -> 14, all at IPOPT's solution to 3e-3 / 1e-6.
+  The cost: two instances, 57 s to build at N = 50. What it does not fix is the approach
+  itself (t5.2-spiral, N = 50, load ~2 on 2 cores): the cold step 0 ends at max_iter 201
+  (45 s, primal feasible to 1e-8, dual residual 1.3e-3, applied), and every step after
+  it starts from such an unconverged iterate: steps 1-10 all max_iter 201 (47-51 s each,
+  dual residual 5e-3 falling to 2e-4), the run stopped there. A converged guess is what the
+  warm barrier needs (step 5 from IPOPT's plan: 14 iterations); the cold start is open.
 - ``casadi/sqpmethod+<qp>``: CasADi's SQP with the QP plugin <qp>, Gauss-Newton Hessian
   by default (convex QPs), damped by sqpmethod's line search on its L1 merit with at most
   ``SQP_MAX_ITER_LS`` = 5 backtracks (steps >= 0.8^5 = 0.33), capped at ``SQP_MAX_ITER``
@@ -116,6 +132,11 @@ SQP_MAX_ITER = 50  # sqpmethod's iteration cap (nmpc); an unconverged but feasib
 #: enough damping to break Gauss-Newton's 2-cycle, too little for the Maratos-inflated L1
 #: merit to shrink the steps to nothing (see the module docstring)
 SQP_MAX_ITER_LS = 5
+#: fatrop's barrier start for a shifted (warm) primal guess: mu_init 1e-4 with bound push and
+#: fraction 1e-6 (fatrop's defaults kept for the cold start); measured on t5.2-spiral,
+#: N = 20, from a converged shifted plan: step 200 9 -> 5 iterations, step 30 26 -> 13, step 5
+#: 186 -> 14 (see the module docstring)
+FATROP_WARM = {"mu_init": 1e-4, "bound_push": 1e-6, "bound_frac": 1e-6}
 
 _IPOPT_STATUS = {
     "Solve_Succeeded": Status.OPTIMAL,
@@ -338,8 +359,15 @@ class NMPCController(Controller):
         elif self.kind == "fatrop":
             # expand: CasADi's AD of the NLP in SX rather than MX (measured 1.7x faster
             # derivatives, N=20); fatrop's own linear algebra is ~1 % of its time
-            opts = dict(common, structure_detection="auto", equality=prob.equality, expand=True,
-                        fatrop={"print_level": 0, "tol": tol, "max_iter": int(self.max_iter or 200)})
+            fo = {"print_level": 0, "tol": tol, "max_iter": int(self.max_iter or 200)}
+            opts = dict(common, structure_detection="auto", equality=prob.equality, expand=True, fatrop=fo)
+            # fatrop gets the primal guess only (no multipliers, no warm_start_init_point: see
+            # the module docstring), so a warm start differs from a cold one only in its
+            # barrier: a second instance starts a shifted guess at a small barrier and bound push
+            if self.warm == "shift":
+                wopts = dict(opts, fatrop=dict(fo, **FATROP_WARM))
+                wopts.update(extra)
+                self._solver_warm = ca.nlpsol("nmpc_fatrop_warm", "fatrop", prob.nlp, wopts)
             plugin = "fatrop"
         elif self.kind == "sqpmethod":
             qo = qp_options(self.qp, qp_tol, structure=hpipm_structure(prob) if self.qp == "hpipm" else None)
@@ -357,6 +385,7 @@ class NMPCController(Controller):
             return
         opts.update(extra)
         self.solver = ca.nlpsol(f"nmpc_{plugin}", plugin, prob.nlp, opts)
+        self._solver_cold = self.solver
 
     def _make_conic(self, qp_tol: float) -> None:
         prob = self.problem
@@ -390,6 +419,8 @@ class NMPCController(Controller):
             if self.kind == "conic":
                 sol, stats, n_it = self._rti_step(w0, p, lg0, lx0, iterations=self.init_iterations if not warm else 1)
             else:
+                if self.kind == "fatrop":  # the instance for this start (self.solver: the last used)
+                    self.solver = self._solver_warm if warm else self._solver_cold
                 sol = self.solver(x0=w0, p=p, lbg=prob.lbg, ubg=prob.ubg, lbx=prob.lbx, ubx=prob.ubx,
                                   lam_g0=lg0, lam_x0=lx0)
                 stats = self.solver.stats()

@@ -108,6 +108,23 @@ def test_fatrop_layout_is_detected(inst):
     assert st["N"] == N and list(st["nx"]) == [16] * (N + 1)
     assert list(st["nu"]) == [4] + [4 + fa.problem.ns] * (N - 1) + [fa.problem.ns]
     np.testing.assert_allclose(u_fa.u, u_ip.u, atol=1e-6, rtol=1e-6)
+    assert fa.solver is fa._solver_cold  # the first solve is cold
+
+
+def test_fatrop_warm_instance_reaches_the_ipopt_solution(inst):
+    """From the second step on fatrop starts the shifted plan with its warm instance (small
+    barrier and bound push, FATROP_WARM) and still reaches IPOPT's KKT point."""
+    ip = make_controller("nmpc", inst, backend="casadi/ipopt", settings="high")
+    fa = make_controller("nmpc", inst, backend="casadi/fatrop", settings="high")
+    x = inst.x0
+    for k in range(2):
+        a, b = ip(k, x), fa(k, x)
+        x = x + 0.01 * np.arange(len(x)) / len(x)  # any nearby state: the same for both
+    assert b.info["warm"] and fa.solver is fa._solver_warm
+    assert fa.solver.stats()["fatrop"]["iterations_count"] >= 1
+    assert b.result.status is Status.OPTIMAL, b.result.message
+    assert b.result.primal_residual < 1e-8 and b.result.dual_residual < 1e-6
+    np.testing.assert_allclose(b.u, a.u, atol=1e-6, rtol=1e-6)
 
 
 @pytest.mark.parametrize("backend,opts", [("casadi/sqpmethod+piqp", {}),
