@@ -49,7 +49,9 @@ Backends (stable names, the ``backend`` argument):
   (45 s, primal feasible to 1e-8, dual residual 1.3e-3, applied), and every step after
   it starts from such an unconverged iterate: steps 1-10 all max_iter 201 (47-51 s each,
   dual residual 5e-3 falling to 2e-4), the run stopped there. A converged guess is what the
-  warm barrier needs (step 5 from IPOPT's plan: 14 iterations); the cold start is open.
+  warm barrier needs (step 5 from IPOPT's plan: 14 iterations); the cold start is open: at
+  N = 20, step 1 from the reference guess, mu_init 1e-2, 1e-1 (default) and 1 all end at
+  max_iter 201 (IPOPT: 23 iterations).
 - ``casadi/sqpmethod+<qp>``: CasADi's SQP with the QP plugin <qp>, Gauss-Newton Hessian
   by default (convex QPs), damped by sqpmethod's line search on its L1 merit with at most
   ``SQP_MAX_ITER_LS`` = 5 backtracks (steps >= 0.8^5 = 0.33), capped at ``SQP_MAX_ITER``
