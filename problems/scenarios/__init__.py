@@ -93,9 +93,10 @@ class Scenario:
 
     def __post_init__(self) -> None:
         for w in self.rmse_windows:
-            if len(w) != 3 or not (0.0 <= float(w[1]) < float(w[2]) <= self.duration):
+            # a window past the (possibly shortened) duration is allowed: its RMSE is NaN
+            if len(w) != 3 or not (0.0 <= float(w[1]) < float(w[2])):
                 raise ValueError(f"scenario {self.name!r}: rmse_windows entry {w!r} must be "
-                                 f"(name, t0, t1) with 0 <= t0 < t1 <= duration ({self.duration:g} s)")
+                                 "(name, t0, t1) in seconds with 0 <= t0 < t1")
 
     def build(self) -> "ScenarioInstance":
         return ScenarioInstance(self)

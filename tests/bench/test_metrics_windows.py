@@ -29,9 +29,12 @@ def test_window_rmse_equals_a_direct_computation_on_the_time_axis():
     # a run that stops before a window ends reports NaN for it, not a partial RMSE
     short = run_metrics(inst, simulate(inst, make_controller("lqr", inst), n_steps=30))
     assert np.isnan(short["rmse_x_late"]) and np.isfinite(short["rmse_x_early"])
+    # so does a window past a shortened scenario's end (the suites shorten Table 5.2 runs)
+    cut = dataclasses.replace(sc, duration=0.6).build()
+    assert np.isnan(run_metrics(cut, simulate(cut, make_controller("lqr", cut)))["rmse_x_late"])
 
 
-@pytest.mark.parametrize("window", [("w", 0.5, 0.2), ("w", -1.0, 1.0), ("w", 0.0, 99.0), ("w", 1.0)])
+@pytest.mark.parametrize("window", [("w", 0.5, 0.2), ("w", -1.0, 1.0), ("w", 1.0)])
 def test_bad_windows_are_refused(window):
     with pytest.raises(ValueError, match="rmse_windows"):
         dataclasses.replace(SCENARIOS["t5.2-eight"], rmse_windows=(window,))
