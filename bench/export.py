@@ -35,6 +35,7 @@ from bench.store import Store, atomic_write
 from bench.suites import RunSpec, build_specs, lq_tracking, problem_classes
 
 DENSE_MAX = 2000  # variables: the dense test set skips larger problems (memory of dense P, G, A)
+QPBENCH_RUNTIME = 10.0  # s: the test set's time limit (qpbenchmark's default), the suite's side too
 # (file, class, dense): qpbenchmark derives the class name from the file name
 TEST_SETS = (("cablebench_qp.py", "CablebenchQp", False), ("cablebench_qp_dense.py", "CablebenchQpDense", True))
 QPBENCH_SETTINGS = {"default": "default", "low": "low_accuracy", "mid": "mid_accuracy", "high": "high_accuracy"}
@@ -284,7 +285,7 @@ def export(out: str | Path, *, run_dir: str | Path | None = None, scenario=None,
                    "solver runs (qpbenchmark hands sparse matrices to dense-only solvers as they are, "
                    "which they refuse)." if dense else
                    "Sparse variant: matrices as stored (CSC); only solvers with a sparse API run.")
-        text = (TEST_SET.replace("{TOLERANCES}", repr(tols)).replace("{RUNTIME}", "10.0")
+        text = (TEST_SET.replace("{TOLERANCES}", repr(tols)).replace("{RUNTIME}", repr(QPBENCH_RUNTIME))
                 .replace("{CLASS}", cls).replace("{DENSE}", repr(dense)).replace("{DENSE_MAX}", str(DENSE_MAX))
                 .replace("{FILE}", fname).replace("{VARIANT}", variant))
         atomic_write(out / fname, text)
@@ -319,7 +320,9 @@ def suite_success(out: str | Path, *, profile: str = "low", backends: list[str] 
         for b in names:
             if b in dense_only and qp.P.shape[0] > DENSE_MAX:
                 continue  # as in the dense test set: dense-only solvers skip large problems
-            res = solve(qp, b, profile)  # no time limit: qpbenchmark's success rate ignores runtime too
+            # the test set's time limit, hard (a worker process killed at the deadline): a solver
+            # qpbenchmark stops at its limit fails on both sides, and a stuck one cannot hang the export
+            res = solve(qp, b, profile, time_limit=QPBENCH_RUNTIME, isolate=True)
             rows.append({"problem": path.stem, "solver": b.split("/", 1)[-1], "backend": b,
                          "success": bool(res.success(profile)), "status": str(res.status),
                          "primal_residual": res.primal_residual, "dual_residual": res.dual_residual,
