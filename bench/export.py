@@ -320,9 +320,10 @@ def suite_success(out: str | Path, *, profile: str = "low", backends: list[str] 
         for b in names:
             if b in dense_only and qp.P.shape[0] > DENSE_MAX:
                 continue  # as in the dense test set: dense-only solvers skip large problems
-            # the test set's time limit, hard (a worker process killed at the deadline): a solver
-            # qpbenchmark stops at its limit fails on both sides, and a stuck one cannot hang the export
-            res = solve(qp, b, profile, time_limit=QPBENCH_RUNTIME, isolate=True)
+            # the test set's time limit given as qpbenchmark gives it: as the solver's own option,
+            # to the solvers that have one (solvers.backends.options.TIME_LIMIT); the others
+            # (quadprog, daqp, ...) run to the end on both sides (quadprog: ~50 s on N = 50 MPC QPs)
+            res = solve(qp, b, profile, time_limit=QPBENCH_RUNTIME)
             rows.append({"problem": path.stem, "solver": b.split("/", 1)[-1], "backend": b,
                          "success": bool(res.success(profile)), "status": str(res.status),
                          "primal_residual": res.primal_residual, "dual_residual": res.dual_residual,
