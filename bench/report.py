@@ -220,7 +220,7 @@ def thesis_tables(df, store: Store | None = None) -> tuple[str, list[dict]]:
                 if r is None and th is None:
                     continue
                 cells = [c]
-                cells += [_f(v, ".4f") for v in th] if th else ["(not printed)", "", ""]
+                cells += [_f(v, ".4f" if abs(v - round(v, 4)) < 1e-12 else ".5f") for v in th] if th else ["(not printed)", "", ""]
                 if r is not None:
                     canon[c] = r
                     cells += [_f(r.get(f"rmse_{a}")) for a in "xyz"]
@@ -232,6 +232,8 @@ def thesis_tables(df, store: Store | None = None) -> tuple[str, list[dict]]:
                     cells += ["not run", "", "", "", "", ""]
                 rows.append(cells)
                 for name, t0, t1 in sc.rmse_windows if r is not None else ():
+                    if _is_nan(r.get(f"rmse_x_{name}")):
+                        continue  # the run did not reach the window's end
                     rows.append([f"{c}, {name} {t0:g}-{t1:g} s", *cells[1:4],
                                  *[_f(r.get(f"rmse_{a}_{name}")) for a in "xyz"], *cells[7:]])
             if not rows:
