@@ -311,6 +311,7 @@ def suite_success(out: str | Path, *, profile: str = "low", backends: list[str] 
     from solvers import available_backends as available
     from solvers import load_problem as load
     from solvers import solve
+    from solvers.backends.options import TIME_LIMIT
 
     names = backends or [b for b in available() if b.startswith("qpsolvers/")]
     dense_only = {b for b in names if b.split("/", 1)[-1] not in qpsolvers.sparse_solvers}
@@ -322,8 +323,10 @@ def suite_success(out: str | Path, *, profile: str = "low", backends: list[str] 
                 continue  # as in the dense test set: dense-only solvers skip large problems
             # the test set's time limit given as qpbenchmark gives it: as the solver's own option,
             # to the solvers that have one (solvers.backends.options.TIME_LIMIT); the others
-            # (quadprog, daqp, ...) run to the end on both sides (quadprog: ~50 s on N = 50 MPC QPs)
-            res = solve(qp, b, profile, time_limit=QPBENCH_RUNTIME)
+            # (quadprog, daqp, ...) get none and run to the end on both sides (quadprog: ~50 s
+            # on N = 50 MPC QPs), as qpbenchmark's success rate ignores their runtime
+            limit = QPBENCH_RUNTIME if b.split("/", 1)[-1] in TIME_LIMIT else None
+            res = solve(qp, b, profile, time_limit=limit)
             rows.append({"problem": path.stem, "solver": b.split("/", 1)[-1], "backend": b,
                          "success": bool(res.success(profile)), "status": str(res.status),
                          "primal_residual": res.primal_residual, "dual_residual": res.dual_residual,
