@@ -269,15 +269,19 @@ def _ordering(sc, canon: dict, store: Store | None, table: str, orderings: list)
             basis = f"the first {(n - 1) * sc.dt:g} s, common to these runs (the thesis' values cover {sc.duration:g} s)"
     if len(ours) < 2:
         return "(ordering not comparable: no common stretch of the runs)"
-    common = list(ours)
-    t_order = sorted(common, key=th_mean.get)
-    s_order = sorted(common, key=ours.get)
+    return "Ordering by mean RMSE over the axes: " + _verdict(sc, th_mean, ours, basis, table, orderings)
+
+
+def _verdict(sc, th_mean: dict, ours: dict, basis: str, table: str, orderings: list) -> str:
+    """Compare the thesis' ordering of the controllers with the suite's (mean RMSE ``ours``
+    over ``basis``), record it in ``orderings`` and say whether it holds."""
+    t_order, s_order = sorted(ours, key=th_mean.get), sorted(ours, key=ours.get)
     holds = t_order == s_order
     orderings.append({"table": table, "scenario": sc.name, "thesis": t_order, "suite": s_order,
                       "holds": holds, "basis": basis})
     vals = ", ".join(f"{c} {ours[c]:.4f}" for c in s_order)
-    return (f"Ordering by mean RMSE over the axes: thesis {' < '.join(t_order)}; suite {' < '.join(s_order)} "
-            f"({vals}; over {basis}) — **{'holds' if holds else 'does not hold'}**.")
+    return (f"thesis {' < '.join(t_order)}; suite {' < '.join(s_order)} ({vals}; over {basis}) — "
+            f"**{'holds' if holds else 'does not hold'}**.")
 
 
 def _window_ordering(sc, canon: dict, name: str, t0: float, t1: float, table: str, orderings: list) -> str:
@@ -288,14 +292,7 @@ def _window_ordering(sc, canon: dict, name: str, t0: float, t1: float, table: st
     ours = {c: v for c, v in ours.items() if np.isfinite(v)}
     if len(ours) < 2:
         return f"(ordering over the {name} window not comparable: fewer than two runs reach {t1:g} s)"
-    t_order, s_order = sorted(ours, key=th_mean.get), sorted(ours, key=ours.get)
-    holds = t_order == s_order
-    basis = f"the {name} window {t0:g}-{t1:g} s"
-    orderings.append({"table": table, "scenario": sc.name, "thesis": t_order, "suite": s_order,
-                      "holds": holds, "basis": basis})
-    vals = ", ".join(f"{c} {ours[c]:.4f}" for c in s_order)
-    return (f"Over {basis}: thesis {' < '.join(t_order)}; suite {' < '.join(s_order)} ({vals}) — "
-            f"**{'holds' if holds else 'does not hold'}**.")
+    return f"Over the {name} window: " + _verdict(sc, th_mean, ours, f"{t0:g}-{t1:g} s", table, orderings)
 
 
 def _problem_title(g) -> str:
