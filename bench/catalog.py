@@ -2,10 +2,31 @@
 from __future__ import annotations
 
 
-def catalog() -> dict[str, list[tuple[str, str]]]:
+def controller_details(cls) -> list[tuple[str, str]]:
+    """(name, text) rows of what a controller class takes: its backend, horizon and the
+    options of its declared schema (type, range or choices, default, help)."""
+    from problems.controllers.options import describe_options
+
+    rows = []
+    if cls.uses_backend:
+        rows.append(("--backend", f"default {cls.default_backend or 'none (its own solver)'}; "
+                                  "`cablebench list backends` for the installed ones"))
+    if cls.has_horizon():
+        rows.append(("--horizon", "prediction horizon in steps (option N too); default the scenario's"))
+    if cls.options_schema is None:
+        rows.append(("options", "not declared (passed through unchecked)"))
+    elif not cls.options_schema:
+        rows.append(("options", "none"))
+    else:
+        rows += [(f"{name}=", text) for name, text in describe_options(cls.options_schema)]
+    return rows
+
+
+def catalog() -> dict[str, list[tuple]]:
+    """Section -> rows (name, description[, detail rows]) of every registry."""
     from problems.systems import SYSTEMS
 
-    out: dict[str, list[tuple[str, str]]] = {
+    out: dict[str, list[tuple]] = {
         "systems": [(name, f"{desc}  [{ctor}]") for name, (ctor, desc) in SYSTEMS.items()]
     }
     try:
@@ -21,5 +42,5 @@ def catalog() -> dict[str, list[tuple[str, str]]]:
         pass
     else:
         out["scenarios"] = [(s.name, s.description) for s in SCENARIOS.values()]
-        out["controllers"] = [(name, cls.description) for name, cls in CONTROLLERS.items()]
+        out["controllers"] = [(name, cls.description, controller_details(cls)) for name, cls in CONTROLLERS.items()]
     return out

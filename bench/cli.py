@@ -1,13 +1,118 @@
-"""The `cablebench` command line: list what the suite has, run sweeps, report, check, export."""
+"""The `cablebench` command line: list what the suite has, run sweeps, report, check, export.
+
+Every flag and argument is checked before anything runs or is written: numbers by the
+argparse types below, names and controller options against the registries and each
+controller's declared schema (``bench.suites.build_specs``), directories here. A bad input
+ends the command with one line on stderr naming the flag, the bad value and what is
+accepted, and exit code 2 (1 is kept for a failed regression check).
+"""
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
+import shlex
+import shutil
 import sys
+import tempfile
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 RUNS_DIR = Path("results") / "runs"
+
+
+class UsageError(Exception):
+    """A bad command-line input found after parsing: its message names the flag and value."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse's errors on one line (the usage is one ``--help`` away), exit code 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _int_at_least(low: int):
+    def integer(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer; accepted: an integer >= {low}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"{text} is out of range; accepted: an integer >= {low}")
+        return value
+    return integer
+
+
+def _ints_at_least(low: int):
+    """Comma-separated integers >= low ("10,20")."""
+    one = _int_at_least(low)
+
+    def integers(text: str) -> list[int]:
+        parts = [p.strip() for p in text.split(",") if p.strip()]
+        if not parts:
+            raise argparse.ArgumentTypeError(f"{text!r} names no value; accepted: integers >= {low}, comma-separated")
+        return [one(p) for p in parts]
+    return integers
+
+
+def _number(low: float, *, strict: bool):
+    bound = f"{'>' if strict else '>='} {low:g}"
+
+    def number(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number; accepted: a number {bound}") from None
+        if not math.isfinite(value) or value < low or (strict and value == low):
+            raise argparse.ArgumentTypeError(f"{text} is out of range; accepted: a finite number {bound}")
+        return value
+    return number
+
+
+def _key_value(text: str) -> tuple[str, object]:
+    """KEY=VALUE, VALUE as JSON (a bare word stays a string)."""
+    key, sep, raw = text.partition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"{text!r} is not KEY=VALUE; accepted: KEY=VALUE with a JSON value, "
+                                         "e.g. wn=1.5 or soft=true")
+    try:
+        return key.strip(), json.loads(raw)
+    except json.JSONDecodeError:
+        return key.strip(), raw
+
+
+def _check_store(name: str, path: Path, hint: str = "") -> None:
+    """``path`` must be a results directory holding at least one run."""
+    from bench.store import Store
+
+    if not path.exists():
+        raise UsageError(f"{name} {path}: no such directory{hint}")
+    if not path.is_dir():
+        raise UsageError(f"{name} {path}: is a file; accepted: a results directory written by `cablebench run`")
+    if not Store(path).rows():
+        raise UsageError(f"{name} {path}: holds no runs (no rows/*.json, no runs.csv); accepted: a results "
+                         f"directory written by `cablebench run`{hint}")
+
+
+def _check_writable(name: str, path: Path, *, file: bool = False) -> None:
+    """``path`` must be a directory (``file``: a file) that exists or can be created: not
+    an existing file (directory), under a directory this process can write (probed with a
+    temporary directory that is removed at once, so nothing is left behind)."""
+    kind = "file" if file else "directory"
+    if path.exists() and (path.is_dir() if file else not path.is_dir()):
+        raise UsageError(f"{name} {path}: is a {'directory' if file else 'file'}; accepted: a {kind} path")
+    anc = Path(os.path.abspath(path if path.exists() and not file else path.parent))
+    while not anc.exists():
+        anc = anc.parent
+    if not anc.is_dir():
+        raise UsageError(f"{name} {path}: {anc} is a file; accepted: a {kind} path under a directory")
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".cablebench-probe-", dir=anc))
+    except OSError as exc:
+        raise UsageError(f"{name} {path}: cannot write in {anc} ({exc.strerror}); accepted: a writable "
+                         f"{kind} path") from None
 
 
 def _version() -> str:
@@ -24,15 +129,19 @@ def repo_results() -> Path:
 
 
 def cmd_list(args: argparse.Namespace) -> int:
-    """Print the systems, backends, scenarios and controllers this installation has."""
+    """Print the systems, backends, scenarios and controllers (with their options) this
+    installation has."""
     from bench.catalog import catalog
 
     for section, rows in catalog().items():
         if args.what and section != args.what:
             continue
         print(f"{section}:")
-        for name, description in rows:
+        for row in rows:
+            name, description = row[0], row[1]
             print(f"  {name:<28} {description}")
+            for key, text in (row[2] if len(row) > 2 else []):
+                print(f"      {key:<24} {text}")
     if args.what in (None, "suites"):
         from bench.suites import SUITES
 
@@ -43,25 +152,26 @@ def cmd_list(args: argparse.Namespace) -> int:
 
 
 # ---- run -------------------------------------------------------------------------------------
-def _options(pairs: list[str] | None) -> dict:
-    out = {}
-    for p in pairs or []:
-        if "=" not in p:
-            raise SystemExit(f"--option expects KEY=VALUE, got {p!r}")
-        k, v = p.split("=", 1)
-        try:
-            out[k] = json.loads(v)
-        except json.JSONDecodeError:
-            out[k] = v
+def _options(pairs: list[tuple[str, object]] | None) -> dict:
+    out: dict = {}
+    for key, value in pairs or []:
+        if key in out:
+            raise UsageError(f"--option {key}={value!r}: {key!r} is given twice ({key}={out[key]!r} before); "
+                             "give it once")
+        out[key] = value
     return out
+
+
+def _flat(lists) -> list | None:
+    return [v for part in lists for v in part] if lists else None
 
 
 def _specs(args):
     from bench.suites import build_specs
 
     return build_specs(args.suite, scenario=args.scenario, controller=args.controller, backend=args.backend,
-                       settings=args.settings, horizon=args.horizon, seeds=args.seed, repeats=args.repeats,
-                       n_steps=args.steps, duration=args.duration, substeps=args.substeps,
+                       settings=args.settings, horizon=_flat(args.horizon), seeds=_flat(args.seed),
+                       repeats=args.repeats, n_steps=args.steps, duration=args.duration, substeps=args.substeps,
                        options=_options(args.option))
 
 
@@ -69,6 +179,15 @@ def _default_out(args) -> Path:
     if args.suite or not (args.scenario or args.controller):
         return RUNS_DIR / (args.suite or "default")
     return RUNS_DIR / "adhoc"
+
+
+def _cell(v, fmt: str = "7.4f") -> str:
+    """A number formatted, or "n/a" (an error row has no RMSE)."""
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return "n/a".rjust(7)
+    return format(f, fmt) if math.isfinite(f) else "n/a".rjust(7)
 
 
 def _print_single(row: dict) -> None:
@@ -87,8 +206,8 @@ def _print_single(row: dict) -> None:
     if thesis:
         ours = [row.get(f"rmse_{a}") for a in "xyz"]
         print(f"\n  Table {sc.table} RMSE (m)      x        y        z")
-        print("  thesis          " + "  ".join(f"{v:7.4f}" for v in thesis))
-        print("  cablebench      " + "  ".join(f"{float(v):7.4f}" for v in ours)
+        print("  thesis          " + "  ".join(_cell(v) for v in thesis))
+        print("  cablebench      " + "  ".join(_cell(v) for v in ours)
               + f"   ({row.get('n_steps')} of {row.get('n_steps_planned')} steps)")
     if row.get("message_full") and row.get("status") != "completed":
         print("\n" + str(row["message_full"]))
@@ -97,22 +216,15 @@ def _print_single(row: dict) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     import dataclasses
 
+    specs = _specs(args)  # SpecError (main prints it) for any bad selection, before anything runs
+    if not specs:
+        raise UsageError("the selection is empty: nothing registered matches --suite/--scenario/--controller")
+    out = Path(args.out) if args.out else _default_out(args)
+    _check_writable("--out", out)
     from bench.runner import run_sweep, summary_table
     from bench.suites import skip_after_timeouts
 
-    try:
-        specs = _specs(args)
-    except ValueError as exc:
-        print(f"cablebench run: {exc}", file=sys.stderr)
-        return 2
-    if not specs:
-        print("cablebench run: the selection is empty (nothing registered matches)", file=sys.stderr)
-        return 2
-    out = Path(args.out) if args.out else _default_out(args)
     if args.time_limit is not None:  # overrides the suites' per-run limits; 0: none
-        if args.time_limit < 0:
-            print("cablebench run: --time-limit must be >= 0 seconds (0: no limit)", file=sys.stderr)
-            return 2
         specs = [dataclasses.replace(s, time_limit=args.time_limit or None) for s in specs]
     limits = sorted({s.time_limit for s in specs if s.time_limit is not None})
     isolate = args.isolate if args.isolate is not None else bool(limits)
@@ -151,13 +263,16 @@ def _latest_run_dir() -> Path | None:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
+    run_dir = Path(args.dir) if args.dir else _latest_run_dir()
+    if run_dir is None:
+        raise UsageError(f"DIR (none given): no results directory under {RUNS_DIR}; run `cablebench run` first "
+                         "or pass DIR")
+    _check_store("DIR", run_dir)
+    out = Path(args.out) if args.out else run_dir / "report"
+    _check_writable("--out", out)
     from bench.report import write_report
 
-    run_dir = Path(args.dir) if args.dir else _latest_run_dir()
-    if run_dir is None or not run_dir.is_dir():
-        print("cablebench report: no results directory (run `cablebench run` first or pass DIR)", file=sys.stderr)
-        return 2
-    path = write_report(run_dir, out=args.out, max_figures=args.max_figures)
+    path = write_report(run_dir, out=out, max_figures=args.max_figures)
     print(f"report: {path}")
     return 0
 
@@ -167,32 +282,54 @@ def cmd_check(args: argparse.Namespace) -> int:
 
     run_dir = Path(args.dir) if args.dir else RUNS_DIR / "baseline"
     baseline = Path(args.baseline) if args.baseline else repo_results() / "baselines" / DEFAULT_BASELINE
-    if not run_dir.is_dir():
-        print(f"cablebench check: no run directory {run_dir}; make one with "
-              f"`cablebench run --suite baseline --out {run_dir}`", file=sys.stderr)
-        return 2
+    _check_store("DIR", run_dir, f"; make one with `cablebench run --suite baseline --out {run_dir}`")
     if args.update:
+        _check_writable("--baseline", baseline, file=True)
         n = update_baseline(run_dir, baseline)
         print(f"baseline updated: {baseline} ({n} runs)")
         return 0
+    if not baseline.is_file():
+        raise UsageError(f"--baseline {baseline}: no such file; accepted: a baseline CSV (create one with "
+                         f"`cablebench check {run_dir} --update --baseline {baseline}`)")
     report = check_run(run_dir, baseline)
     print(report.text())
     return 0 if report.ok else 1
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from bench.export import export
+    from solvers.types import PROFILES
 
     if args.out is None:  # `export OUT --scenario ...`: the one positional is the output
         if args.source is None:
-            print("cablebench export: give RUN_DIR OUT, or --scenario ... OUT", file=sys.stderr)
-            return 2
-        source, out = None, args.source
+            raise UsageError("OUT (none given): give RUN_DIR OUT, or OUT --scenario NAME")
+        if not args.scenario:
+            raise UsageError(f"RUN_DIR {args.source}: a run directory needs an output directory too; "
+                             "accepted: RUN_DIR OUT, or OUT --scenario NAME")
+        source, out = None, Path(args.source)
     else:
-        source, out = args.source, args.out
-    if source is None and not args.scenario:
-        print("cablebench export: give a run directory or --scenario", file=sys.stderr)
-        return 2
+        source, out = Path(args.source), Path(args.out)
+        for flag, given in (("--scenario", args.scenario), ("--controller", args.controller),
+                            ("--backend", args.backend)):
+            if given:
+                raise UsageError(f"{flag} {','.join(given)}: replays scenarios instead of a run directory; "
+                                 f"accepted: RUN_DIR OUT, or OUT {flag} ... (not both)")
+    if args.settings not in PROFILES:
+        raise UsageError(f"--settings {args.settings}: unknown accuracy profile; accepted: {', '.join(PROFILES)}")
+    if args.qpbenchmark is not None:
+        words = shlex.split(args.qpbenchmark)
+        if not words or shutil.which(words[0]) is None:
+            raise UsageError(f"--qpbenchmark {args.qpbenchmark}: no such executable on PATH; accepted: the "
+                             "qpbenchmark command (pip install qpbenchmark)")
+    if source is not None:
+        _check_store("RUN_DIR", source)
+    else:
+        from bench.suites import build_specs
+
+        build_specs(None, scenario=args.scenario, controller=args.controller, backend=args.backend,
+                    n_steps=args.steps)  # SpecError for a bad name, before anything is written
+    _check_writable("OUT", out)
+    from bench.export import export
+
     summary = export(out, run_dir=source, scenario=args.scenario, controller=args.controller,
                      backend=args.backend, n_steps=args.steps, every=args.every, per_run=args.per_run,
                      max_runs=args.max_runs, compare=args.compare, profile=args.settings,
@@ -204,10 +341,11 @@ def cmd_export(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from bench.suites import SUITES
 
-    parser = argparse.ArgumentParser(prog="cablebench", description=__doc__)
+    positive, count = _int_at_least(1), _int_at_least(0)
+    parser = _Parser(prog="cablebench", description=__doc__)
     parser.add_argument("--version", action="version", version=f"cablebench {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("list", help="list systems, backends, scenarios, controllers and suites")
+    p = sub.add_parser("list", help="list systems, backends, scenarios, controllers (with options) and suites")
     p.add_argument("what", nargs="?", choices=["systems", "backends", "scenarios", "controllers", "suites"],
                    help="only this section")
     p.set_defaults(func=cmd_list)
@@ -221,27 +359,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", action="append", help="controller name(s)")
     p.add_argument("--backend", action="append", help="backend name(s), or 'all' (optimisation-based controllers)")
     p.add_argument("--settings", action="append", help="accuracy profile(s): default, low, mid, high")
-    p.add_argument("--horizon", action="append", help="prediction horizon(s) (receding-horizon controllers)")
-    p.add_argument("--seed", "--seeds", dest="seed", action="append",
+    p.add_argument("--horizon", action="append", type=_ints_at_least(1),
+                   help="prediction horizon(s) (receding-horizon controllers)")
+    p.add_argument("--seed", "--seeds", dest="seed", action="append", type=_ints_at_least(0),
                    help="seed(s): 0 = the thesis' start; s > 0 perturbs the initial state")
-    p.add_argument("--repeats", type=int, default=1, help="repeat every run (timing statistics)")
-    p.add_argument("--steps", type=int, help="truncate every run to this many control steps")
-    p.add_argument("--duration", type=float, help="override the scenario duration (s)")
-    p.add_argument("--substeps", type=int, help="RK4 substeps of the plant per control step (4)")
-    p.add_argument("--option", action="append", metavar="KEY=VALUE", help="controller option (JSON value)")
+    p.add_argument("--repeats", type=positive, default=1, help="repeat every run (timing statistics)")
+    p.add_argument("--steps", type=positive, help="truncate every run to this many control steps")
+    p.add_argument("--duration", type=_number(0.0, strict=True), help="override the scenario duration (s)")
+    p.add_argument("--substeps", type=positive, help="RK4 substeps of the plant per control step (4)")
+    p.add_argument("--option", action="append", type=_key_value, metavar="KEY=VALUE",
+                   help="controller option (JSON value); `cablebench list controllers` shows each one's")
     p.add_argument("--out", help="results directory (default results/runs/<suite> or results/runs/adhoc)")
     p.add_argument("--executor", choices=["serial", "processes", "dask"], default="serial",
                    help="serial (timing-clean, default), local worker processes, or Dask")
-    p.add_argument("--workers", type=int, help="worker processes (processes executor / Dask LocalCluster)")
+    p.add_argument("--workers", type=positive, help="worker processes (processes executor / Dask LocalCluster)")
     p.add_argument("--scheduler", help="address of an existing Dask scheduler (implies --executor dask)")
-    p.add_argument("--time-limit", type=float,
+    p.add_argument("--time-limit", type=_number(0.0, strict=False),
                    help="CPU seconds per run, overriding the suite's (default suite: 10, backend sweep 5; baseline: 15; "
                         "mpc: 0.25 s per planned step; ad-hoc runs: none); 0: no limit")
     p.add_argument("--isolate", action=argparse.BooleanOptionalAction, default=None,
                    help="serial runs in a worker process killed at the hard deadline (limit + max(2 s, limit / 5) of "
                         "CPU time, or 10 x that of wall time); "
                         "default: on when a time limit is set")
-    p.add_argument("--skip-after-timeouts", type=int, metavar="K",
+    p.add_argument("--skip-after-timeouts", type=count, metavar="K",
                    help="skip a backend's remaining runs once it timed out K times (default suite: 2; mpc: 1; "
                         "0: never)")
     p.add_argument("--rerun", action="store_true", help="run every spec again, even if stored")
@@ -252,27 +392,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("report", help="Markdown report with figures from a results directory")
-    p.add_argument("dir", nargs="?", help="results directory (default: the newest under results/runs)")
+    p.add_argument("dir", nargs="?", metavar="DIR", help="results directory (default: the newest under results/runs)")
     p.add_argument("--out", help="report directory (default DIR/report)")
-    p.add_argument("--max-figures", type=int, default=40, help="cap on per-scenario figures")
+    p.add_argument("--max-figures", type=count, default=40, help="cap on per-scenario figures")
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("check", help="compare a run with the stored baselines (exit 1 on a regression)")
-    p.add_argument("dir", nargs="?", help="run directory (default results/runs/baseline)")
+    p.add_argument("dir", nargs="?", metavar="DIR", help="run directory (default results/runs/baseline)")
     p.add_argument("--baseline", help="baseline file (default results/baselines/baseline.csv)")
     p.add_argument("--update", action="store_true", help="write the baseline from this run instead")
     p.set_defaults(func=cmd_check)
 
     p = sub.add_parser("export", help="write the QP instances of a run as qpsolvers .npz + a qpbenchmark test set")
-    p.add_argument("source", nargs="?", help="run directory (or OUT when --scenario is given)")
-    p.add_argument("out", nargs="?", help="output directory")
+    p.add_argument("source", nargs="?", metavar="RUN_DIR", help="run directory (or OUT when --scenario is given)")
+    p.add_argument("out", nargs="?", metavar="OUT", help="output directory")
     p.add_argument("--scenario", action="append", help="replay these scenarios instead of a run directory")
     p.add_argument("--controller", action="append", help="controller(s) to replay (default: every QP-based one)")
     p.add_argument("--backend", action="append", help="backend(s) of the replayed controllers")
-    p.add_argument("--steps", type=int, default=100, help="steps replayed per run (--scenario mode)")
-    p.add_argument("--every", type=int, default=10, help="keep every k-th QP of a replayed run")
-    p.add_argument("--per-run", type=int, default=3, help="QPs kept per replayed run")
-    p.add_argument("--max-runs", type=int, default=20, help="runs replayed from a run directory")
+    p.add_argument("--steps", type=positive, default=100, help="steps replayed per run (--scenario mode)")
+    p.add_argument("--every", type=positive, default=10, help="keep every k-th QP of a replayed run")
+    p.add_argument("--per-run", type=positive, default=3, help="QPs kept per replayed run")
+    p.add_argument("--max-runs", type=positive, default=20, help="runs replayed from a run directory")
     p.add_argument("--settings", default="low", help="profile of the suite's own success rates (--compare)")
     p.add_argument("--compare", action="store_true",
                    help="solve every exported QP with the suite's qpsolvers/* backends and report success rates")
@@ -285,10 +425,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Exit codes: 0 done, 1 a failed regression check, 2 a usage error (nothing was run or written)."""
+    from bench.suites import SpecError
+
     args = build_parser().parse_args(argv)
     if getattr(args, "scheduler", None):
         args.executor = "dask"
-    return args.func(args)
+    try:
+        return args.func(args)
+    except UsageError as exc:
+        message = str(exc)
+    except SpecError as exc:
+        message = exc.for_cli()
+    print(f"cablebench {args.command}: {message}", file=sys.stderr)
+    return 2
 
 
 if __name__ == "__main__":

@@ -326,7 +326,13 @@ def suite_success(out: str | Path, *, profile: str = "low", backends: list[str] 
             # (quadprog, daqp, ...) get none and run to the end on both sides (quadprog: ~50 s
             # on N = 50 MPC QPs), as qpbenchmark's success rate ignores their runtime
             limit = QPBENCH_RUNTIME if b.split("/", 1)[-1] in TIME_LIMIT else None
-            res = solve(qp, b, profile, time_limit=limit)
+            try:
+                res = solve(qp, b, profile, time_limit=limit)
+            except ValueError as exc:  # refused before any solve (non-convex, lb > ub): a failure
+                rows.append({"problem": path.stem, "solver": b.split("/", 1)[-1], "backend": b,
+                             "success": False, "status": "refused", "message": str(exc)[:300]})
+                continue
+            # success is the suite's verdict (QPResult.success, as everywhere); status the solver's claim
             rows.append({"problem": path.stem, "solver": b.split("/", 1)[-1], "backend": b,
                          "success": bool(res.success(profile)), "status": str(res.status),
                          "primal_residual": res.primal_residual, "dual_residual": res.dual_residual,

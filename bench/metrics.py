@@ -1,14 +1,21 @@
-"""Metrics of one closed-loop run: plant-level outcomes beside solver-level statistics."""
+"""Metrics of one closed-loop run: plant-level outcomes beside solver-level statistics.
+
+Failed solves are counted from the suite's per-step verdict (``bench.sim.step_verdict``),
+never from the solver's status: ``n_failures`` is the number of steps whose solve failed
+(a rejected answer, a non-finite x or a fallback), of ``n_solve_steps`` steps that solved
+something; ``failure_rate`` their ratio; ``failure_statuses`` the failures by category
+(the solver's own status, ``optimal_unverified`` where it claimed optimal, ``fallback``);
+``solve_statuses`` the solver's claims over every step that solved, failed or not.
+"""
 from __future__ import annotations
 
 from collections import Counter
 
 import numpy as np
 
-from bench.sim import Trace
+from bench.sim import NO_SOLVE, VERIFIED, Trace
 from problems.scenarios import ScenarioInstance
 
-FAILED = {"inaccurate", "infeasible", "max_iter", "time_limit", "error"}
 # per-step ControlOutput.info entries (bench.sim keeps the numeric ones) -> row columns
 INFO_STATS = (("max_slack", "slack_max", np.max),  # largest soft-constraint slack of any plan (MPC)
               ("plan_violation", "plan_violation_max", np.max),  # planned states beyond the bounds
@@ -55,10 +62,8 @@ def run_metrics(inst: ScenarioInstance, trace: Trace) -> dict:
     out["max_input_violation"] = _stat(inst.actuators.violation(trace.u_applied).max(axis=-1, initial=0), np.max)
     out["max_input_violation_cmd"] = _stat(inst.actuators.violation(trace.u_cmd).max(axis=-1, initial=0), np.max)
     out["max_rotor_speed"] = _stat(np.abs(inst.actuators.rotor_speeds(trace.u_applied)), np.max)
-    statuses = Counter(trace.solve_status)
     out["n_solves"] = int(np.sum(trace.n_solves))
-    out["n_failures"] = int(sum(n for st, n in statuses.items() if st in FAILED))
-    out["failure_statuses"] = ",".join(f"{st}:{n}" for st, n in sorted(statuses.items()) if st in FAILED)
+    out.update(failure_counts(trace.solve_verdict, trace.solve_status))
     sv = trace.solves
     solve_t = sv["solve_time"]
     out["solve_time_median"] = _stat(solve_t, np.median)
@@ -74,3 +79,18 @@ def run_metrics(inst: ScenarioInstance, trace: Trace) -> dict:
     for key, col, fn in INFO_STATS:  # NaN when the controller does not report the entry
         out[col] = _stat(trace.step_info[key], fn) if key in trace.step_info else float("nan")
     return out
+
+
+def _counts(counter: Counter) -> str:
+    return ",".join(f"{k}:{n}" for k, n in sorted(counter.items()))
+
+
+def failure_counts(verdicts: list[str], statuses: list[str]) -> dict:
+    """The failed-solve columns of a run from its per-step verdicts and solver statuses."""
+    solved = [v != NO_SOLVE for v in verdicts]
+    failed = Counter(v for v in verdicts if v not in (NO_SOLVE, VERIFIED))
+    n_solved, n_failed = int(sum(solved)), int(sum(failed.values()))
+    return {"n_solve_steps": n_solved, "n_failures": n_failed,
+            "failure_rate": n_failed / n_solved if n_solved else float("nan"),
+            "failure_statuses": _counts(failed),
+            "solve_statuses": _counts(Counter(st for st, s in zip(statuses, solved) if s))}

@@ -116,12 +116,15 @@ def trajectories(ref: np.ndarray, runs: dict[str, np.ndarray], path: Path, *, ti
     return _save(fig, path)
 
 
-def bars(values: dict[str, float], path: Path, *, title: str, xlabel: str, log: bool = True) -> Path:
-    """Horizontal bars (e.g. shifted geometric means per backend)."""
-    names = sorted(values, key=lambda k: values[k])
+def bars(values: dict[str, float], path: Path, *, title: str, xlabel: str, log: bool = True,
+         order: list[str] | None = None) -> Path:
+    """Horizontal bars (e.g. shifted geometric means per backend), top to bottom in ``order``
+    (a ranking; default: by value)."""
+    names = list(order) if order is not None else sorted(values, key=lambda k: values[k])
     fig, ax = plt.subplots(figsize=(7, 0.28 * len(names) + 1.2))
     ax.barh(range(len(names)), [values[n] for n in names], color="tab:blue")
     ax.set_yticks(range(len(names)), names, fontsize=7)
+    ax.invert_yaxis()  # the first of the ranking on top
     if log:
         ax.set_xscale("log")
     ax.set_xlabel(xlabel)

@@ -11,7 +11,11 @@ Definitions used below (also printed in the report):
 - a *problem* is one closed-loop task: (scenario, controller, profile, horizon, duration,
   steps, seed, repeat); the *solvers* compared on it are the backends that ran it;
 - a run *succeeds* when it completed (no error, divergence, timeout or crash) and none of
-  its solves failed (status inaccurate, infeasible, max_iter, time_limit or error);
+  its solves failed, by the suite's verdict (``n_failures``, ``bench.metrics``): a step's
+  solve fails unless the suite's verification accepted it and no fallback was applied,
+  whatever status the solver claimed. The solver's statuses are shown as its claim;
+- every ranking sorts by the fraction of failed solves (``failure_fraction``: a run that did
+  not complete counts as 100 %), then by time;
 - *time* is the median per-step solve time the solver reports (and, for the worst-case
   profile, the slowest step); *accuracy* is the run's worst KKT residual,
   max(primal residual, dual residual, duality gap) over its steps;
@@ -85,8 +89,27 @@ def _slug(*parts) -> str:
 
 
 def succeeded(row) -> bool:
+    """The suite's verdict on a run: completed, and no failed solve (``n_failures``, counted
+    from the per-step verification, never from the solver's status)."""
     nf = row.get("n_failures")
     return row.get("status") == "completed" and (_is_nan(nf) or int(float(nf)) == 0)
+
+
+def failure_fraction(row) -> float:
+    """Fraction of the run's solving steps whose solve failed (the suite's verdict); 1 for a
+    run that did not complete, 0 for a completed run that solved nothing. Stores written
+    before ``n_solve_steps`` existed divide by the steps run."""
+    if row.get("status") != "completed":
+        return 1.0
+    nf = _num0(row.get("n_failures"))
+    solved = row.get("n_solve_steps")
+    solved = _num0(row.get("n_steps")) if _is_nan(solved) else float(solved)
+    return nf / solved if solved > 0 else 0.0
+
+
+def rank_key(row, t: float) -> tuple[float, float]:
+    """How every ranking orders runs: fewer failed solves first, then less time ``t``."""
+    return failure_fraction(row), (t if np.isfinite(t) else math.inf)
 
 
 def accuracy(row) -> float:
@@ -314,16 +337,16 @@ def _problem_title(g) -> str:
 def comparison_table(g) -> str:
     """One problem's runs, a row per backend: outcome, plant-level constraint satisfaction and
     slack, per-step solve times, setup, overhead, iterations, worst residuals."""
-    g = g.copy()
-    g["_t"] = [_wall(r, "median") if not _is_nan(_wall(r, "median")) else math.inf for _, r in g.iterrows()]
-    g["_ok"] = [succeeded(r) for _, r in g.iterrows()]
-    g = g.sort_values(["_ok", "_t"], ascending=[False, True])
+    order = sorted(g.iterrows(), key=lambda ir: rank_key(ir[1], _wall(ir[1], "median")))
     rows = []
-    for _, r in g.iterrows():
+    for _, r in order:
         failed = _int(r.get("n_failures"))
+        if failed and not _is_nan(r.get("n_solve_steps")):
+            failed += f" of {_int(r.get('n_solve_steps'))}"
         if not _is_nan(r.get("failure_statuses")) and r.get("failure_statuses"):
             failed += f" ({r.get('failure_statuses')})"
-        rows.append([r.get("backend") or "(default)", r.get("status"), _steps(r), failed,
+        claims = "" if _is_nan(r.get("solve_statuses")) else str(r.get("solve_statuses"))
+        rows.append([r.get("backend") or "(default)", r.get("status"), _steps(r), failed, claims,
                      _f(r.get("rmse_x")), _f(r.get("rmse_y")), _f(r.get("rmse_z")),
                      _e(r.get("max_state_violation")), _e(r.get("max_input_violation")), _e(r.get("slack_max")),
                      _ms(r.get("solve_time_median")), _ms(r.get("solve_time_p95")), _ms(r.get("solve_time_max")),
@@ -331,7 +354,8 @@ def comparison_table(g) -> str:
                      _ms(r.get("setup_time")), _ms(r.get("overhead_median")), _f(r.get("iterations_median"), ".0f"),
                      _e(r.get("primal_residual_max")), _e(r.get("dual_residual_max")),
                      _e(r.get("duality_gap_max")), _e(r.get("cost_error_max"))])
-    return md_table(["backend", "status", "steps", "failed solves", "rmse x", "rmse y", "rmse z",
+    return md_table(["backend", "status", "steps", "failed solves (suite)", "solver statuses", "rmse x",
+                     "rmse y", "rmse z",
                      "state viol", "input viol", "slack max", "solve med (ms)", "p95 (ms)", "max (ms)",
                      "wall med (ms)", "wall max (ms)", "setup (ms)", "overhead med (ms)", "iters med",
                      "primal res", "dual res", "gap", "cost err"], rows)
@@ -386,6 +410,7 @@ def sgm_table(groups, dt: float = 0.02) -> tuple[str, dict[str, float]]:
     times in ``SGM_METRICS``, with success rates; returns (Markdown, sgm of the first)."""
     per: list[dict[str, list[float]]] = [{} for _ in SGM_METRICS]
     per_ok: dict[str, list[bool]] = {}
+    per_failed: dict[str, list[float]] = {}
     for g in _comparable(groups):
         if g["backend"].nunique() < 2:
             continue
@@ -398,20 +423,22 @@ def sgm_table(groups, dt: float = 0.02) -> tuple[str, dict[str, float]]:
                 store.setdefault(r.get("backend") or "(default)", []).append(v if np.isfinite(v) else penalty)
         for (_, r), o in zip(g.iterrows(), ok):
             per_ok.setdefault(r.get("backend") or "(default)", []).append(o)
+            per_failed.setdefault(r.get("backend") or "(default)", []).append(failure_fraction(r))
     if not per_ok:
         return "", {}
     sgms = [{b: shifted_geomean(v) for b, v in d.items()} for d in per]
     bests = [min(d.values()) for d in sgms]
-    heads = ["backend", "success rate", "problems"]
+    heads = ["backend", "failed solves", "success rate", "problems"]
     for name, _ in SGM_METRICS:
         heads += [f"sgm {name} (ms)", "relative"]
     rows = []
-    for b in sorted(sgms[1], key=sgms[1].get):
-        cells = [b, f"{100 * np.mean(per_ok[b]):.0f} %", len(per_ok[b])]
+    ranked = sorted(sgms[1], key=lambda b: (float(np.mean(per_failed[b])), sgms[1][b]))
+    for b in ranked:
+        cells = [b, f"{100 * np.mean(per_failed[b]):.0f} %", f"{100 * np.mean(per_ok[b]):.0f} %", len(per_ok[b])]
         for d, best in zip(sgms, bests):
             cells += [_ms(d[b]), f"{d[b] / best:.2f}" if best > 0 else ""]
         rows.append(cells)
-    return md_table(heads, rows), sgms[1]
+    return md_table(heads, rows), {b: sgms[1][b] for b in ranked}
 
 
 SINGLES_PER_FIGURE = 12  # single-backend problems gathered into one per-step figure
@@ -505,8 +532,13 @@ def write_report(run_dir: str | Path, out: str | Path | None = None, *, max_figu
     # solver comparisons
     groups = problems(df)
     md.append("## Solver comparison per scenario\n")
-    md.append("Sorted by success, then median per-step wall time. *steps*: control steps run (of those "
-              "planned, when the run stopped early); *failed solves*: steps whose solve failed, by solve status; "
+    md.append("Sorted by the fraction of failed solves (a run that did not complete counts as 100 %), then "
+              "median per-step wall time. *steps*: control steps run (of those "
+              "planned, when the run stopped early); *failed solves (suite)*: steps whose solve failed by the "
+              "suite's verdict (the solve was not verified at the run's accuracy profile, or a fallback input "
+              "was applied), of the steps that solved, by category: the solver's status, *optimal_unverified* "
+              "where the solver claimed optimal and the check refused the answer, *fallback*; *solver "
+              "statuses*: what the solver claimed, per step; "
               "*state viol* / *input viol*: the worst excursion of the plant trajectory beyond the scenario's "
               "state bounds (m or rad) and of the applied rotor thrusts beyond their limits (N); *slack max*: "
               "the largest soft-constraint slack any plan used (MPC; empty where the controller has none). "
@@ -525,7 +557,10 @@ def write_report(run_dir: str | Path, out: str | Path | None = None, *, max_figu
     md.append("## Performance profiles and shifted geometric means\n")
     md.append("A *problem* is one closed-loop task (scenario, controller, profile, horizon, duration, steps, "
               "seed, repeat) run by two or more backends. A run succeeds when it completed and none of its "
-              "solves failed; runs that failed before their first step (the controller refused the backend, or its "
+              "solves failed by the suite's verdict (a solver's claim of optimal counts only if verified); "
+              "the table is sorted by the mean fraction of failed solves per problem (a run that did not "
+              "complete counts as 100 %), then by the shifted geometric mean of the median per-step wall "
+              "time. Runs that failed before their first step (the controller refused the backend, or its "
               "setup failed) are left out here and listed under Failures. Dolan-Moré profile: for each backend the fraction of problems it solved within a "
               "factor tau of the best backend on that problem (failures never count). "
               f"Shifted geometric mean: exp(mean(log(t + s))) - s with s = {SHIFT * 1e3:g} ms; failures count at "
@@ -554,7 +589,7 @@ def write_report(run_dir: str | Path, out: str | Path | None = None, *, max_figu
         if sg:
             p = plots.bars({k: v * 1e3 for k, v in sg.items()}, fig_dir / "sgm_time.png",
                            title="Shifted geometric mean of the median per-step wall time of the solve (s = 1 ms)",
-                           xlabel="ms")
+                           xlabel="ms", order=list(sg))
             md.append(f"![sgm](fig/{p.name})\n")
     else:
         md.append("No problem was run by two or more backends.\n")

@@ -3,6 +3,13 @@
 Zero-order hold on the input, RK4 with substeps between control instants, rotor-level
 saturation through the mixers, additive disturbances. Every step is recorded; a failing
 controller or a diverging plant ends the run with that status, never with an exception.
+
+Every step that solved something gets the suite's verdict (:func:`step_verdict`), kept
+apart from the solver's claim (``solve_status``): a step's solve is verified when every
+solve it made passes ``controller.accept`` (``problems.controllers.base.verified``:
+``QPResult.success`` at the run's profile) and no fallback input was applied. Anything else
+is a failed solve: a rejected answer (whatever status the solver claimed), a non-finite
+x, a fallback.
 """
 from __future__ import annotations
 
@@ -12,11 +19,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from problems.controllers.base import Controller
+from problems.controllers.base import ControlOutput, Controller
 from problems.scenarios import ScenarioInstance
+from solvers.types import Status
 
 SOLVE_FIELDS = ("solve_time", "setup_time", "wall_time", "iterations", "primal_residual",
                 "dual_residual", "duality_gap", "cost_error", "objective")
+VERIFIED, NO_SOLVE = "verified", "none"  # step verdicts besides the failure categories
+OPTIMAL_UNVERIFIED = "optimal_unverified"  # the solver claimed optimal, the suite's check refused it
+FALLBACK = "fallback"  # every solve passed, yet the controller applied a fallback input
 
 
 @dataclass
@@ -33,18 +44,38 @@ class Trace:
     u_cmd: np.ndarray  # (K, nu) what the controller asked for
     u_applied: np.ndarray  # (K, nu) what the rotors delivered (+ thrust disturbances)
     controller_time: np.ndarray  # (K,) wall time of each control() call
-    solve_status: list[str]  # (K,) status of the step's solve ("none" without a solve)
-    solves: dict[str, np.ndarray]  # SOLVE_FIELDS -> (K,) arrays, NaN without a solve
+    solve_status: list[str]  # (K,) the solver's own status of the step's solve ("none" without a solve)
+    solves: dict[str, np.ndarray]  # SOLVE_FIELDS and "verified" (1/0) -> (K,) arrays, NaN without a solve
     n_solves: np.ndarray  # (K,) solves per step (ILQR iterates)
     setup_time: float
     step_info: dict[str, np.ndarray] = field(default_factory=dict)  # numeric ControlOutput.info -> (K,)
     status: str = "completed"  # completed, error, diverged
     message: str = ""
     info: dict = field(default_factory=dict)
+    # (K,) the suite's verdict per step: "verified", "none" (no solve) or the failure category
+    solve_verdict: list[str] = field(default_factory=list)
 
     @property
     def n_steps(self) -> int:
         return len(self.u_cmd)
+
+
+def step_verdict(controller: Controller, out: ControlOutput) -> str:
+    """The suite's verdict on a step's solves: ``VERIFIED``, ``NO_SOLVE``, or why it failed.
+
+    The failure category is the solver's status of the first solve ``controller.accept``
+    refuses, ``OPTIMAL_UNVERIFIED`` where that status is optimal (an answer the solver
+    claimed and the check refused: NaN, a wrong point, an uncertified optimum), or
+    ``FALLBACK`` when every solve passed (or none was reported) but the controller still
+    applied a fallback input.
+    """
+    fallback = bool((out.info or {}).get("fallback"))
+    if not out.results:
+        return FALLBACK if fallback else NO_SOLVE
+    for r in out.results:
+        if not controller.accept(r):
+            return OPTIMAL_UNVERIFIED if r.status is Status.OPTIMAL else str(r.status)
+    return FALLBACK if fallback else VERIFIED
 
 
 def simulate(inst: ScenarioInstance, controller: Controller, *, substeps: int = 4,
@@ -59,8 +90,9 @@ def simulate(inst: ScenarioInstance, controller: Controller, *, substeps: int = 
     U_app = np.full((K, s.nu), np.nan)
     ctl_time = np.full(K, np.nan)
     n_solves = np.zeros(K, dtype=int)
-    status_list = ["none"] * K
-    solves = {f: np.full(K, np.nan) for f in SOLVE_FIELDS}
+    status_list = [NO_SOLVE] * K
+    verdicts = [NO_SOLVE] * K
+    solves = {f: np.full(K, np.nan) for f in (*SOLVE_FIELDS, "verified")}
     step_info: dict[str, np.ndarray] = {}
     X[0] = x = inst.x0
     status, message, k_done = "completed", "", K
@@ -81,6 +113,9 @@ def simulate(inst: ScenarioInstance, controller: Controller, *, substeps: int = 
         U_cmd[k] = out.u
         n_solves[k] = len(out.results)
         _record_info(step_info, out.info, k, K)
+        verdicts[k] = step_verdict(controller, out)
+        if verdicts[k] != NO_SOLVE:
+            solves["verified"][k] = float(verdicts[k] == VERIFIED)
         r = out.result
         if r is not None:
             status_list[k] = str(r.status)
@@ -109,7 +144,7 @@ def simulate(inst: ScenarioInstance, controller: Controller, *, substeps: int = 
         u_cmd=U_cmd[:n], u_applied=U_app[:n], controller_time=ctl_time[:n],
         solve_status=status_list[:n], solves={f: v[:n] for f, v in solves.items()},
         n_solves=n_solves[:n], setup_time=controller.setup_time, status=status, message=message,
-        step_info={key: v[:n] for key, v in step_info.items()},
+        step_info={key: v[:n] for key, v in step_info.items()}, solve_verdict=verdicts[:n],
     )
 
 

@@ -5,15 +5,25 @@ Everything here is generic over the registries (``problems.scenarios.SCENARIOS``
 ``problems.controllers.CONTROLLERS``, ``solvers.available_backends()``): a controller,
 scenario or backend registered elsewhere joins every suite without a change here.
 
-Optional controller class attributes this module honours (all have safe defaults):
+The controller contract this module reads (declared with defaults on
+``problems.controllers.base.Controller``):
 
-- ``uses_backend`` (bool, base class): an optimisation-based controller, swept over backends;
-- ``uses_horizon`` (bool, default ``uses_backend``): its problem has a prediction horizon,
-  read from ``inst.scenario.horizon`` (the runner sets it with ``dataclasses.replace``);
+- ``uses_backend``: an optimisation-based controller, swept over backends;
+- ``has_horizon()`` (``uses_horizon``, default ``uses_backend``): its problem has a
+  prediction horizon, the constructor's ``horizon`` (the runner passes the spec's);
 - ``supported_backends``: a callable ``(installed names) -> names`` or an iterable of names
-  or prefixes ending in "/" (e.g. ``("riccati", "osqp", "qpsolvers/")``); default: all;
+  or prefixes ending in "/" (e.g. ``("riccati", "osqp", "qpsolvers/")``); None: all;
 - ``supported_systems``: system names (``"one"``, ``"two-single"``...) or quad counts it can
-  control; default: all.
+  control; None: all;
+- ``check_arguments`` / ``accepts_option``: backend, profile, horizon and options checked
+  against the declared ``options_schema``.
+
+Validation: :func:`build_specs` (the API behind ``cablebench run``) refuses a bad selection
+with a :class:`SpecError` naming the argument, the bad value and what is accepted, before
+any run starts; :func:`validate_specs` checks specs made any other way. A value that is
+named (a scenario, controller, backend, profile, horizon, option) must apply to at least one
+run; combinations that do not apply (a one-quad scenario for a two-quad controller, a
+backend of another controller) are left out of a grid.
 
 Seeds: seed 0 is the scenario as the thesis states it; seed s > 0 perturbs the initial state
 reproducibly (``numpy.random.default_rng(s)``): the payload (and with it the whole formation)
@@ -24,6 +34,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Iterable
 
@@ -156,15 +167,16 @@ def n_quads(system: str) -> int:
 
 
 def uses_horizon(cls) -> bool:
-    return bool(getattr(cls, "uses_horizon", getattr(cls, "uses_backend", False)))
+    """Whether controller class ``cls`` has a prediction horizon (``Controller.has_horizon``)."""
+    return cls.has_horizon()
 
 
 def backends_for(cls, installed: list[str] | None = None) -> list[str]:
     """The installed backends controller class ``cls`` can run on ([] if it uses none)."""
-    if not getattr(cls, "uses_backend", False):
+    if not cls.uses_backend:
         return []
     installed = installed_backends() if installed is None else list(installed)
-    hook = getattr(cls, "supported_backends", None)
+    hook = cls.supported_backends
     if hook is None:
         return installed
     if callable(hook):  # trusted as given: a controller may name backends beyond the QP registry
@@ -174,9 +186,19 @@ def backends_for(cls, installed: list[str] | None = None) -> list[str]:
     return [b for b in installed if any(b == p or (p.endswith("/") and b.startswith(p)) for p in pats)] + exact
 
 
+def usable_backends(cls, installed: list[str] | None = None) -> list[str]:
+    """The backends a run of ``cls`` may name: those of :func:`backends_for` (what suites
+    sweep), and the controller's own default (a declaration trusted like a callable hook:
+    e.g. nmpc_rti's casadi/piqp is its own CasADi QP call, not a registry backend)."""
+    out = backends_for(cls, installed)
+    if cls.uses_backend and cls.default_backend is not None and cls.default_backend not in out:
+        out.append(cls.default_backend)
+    return out
+
+
 def supports(cls, scenario) -> bool:
     """Whether controller class ``cls`` can control the scenario's system."""
-    allowed = getattr(cls, "supported_systems", None)
+    allowed = cls.supported_systems
     if allowed is None:
         return True
     allowed = [allowed] if isinstance(allowed, (str, int)) else list(allowed)
@@ -396,7 +418,7 @@ def _mpc_suite() -> list[RunSpec]:
         for c in dict.fromkeys(list(sc.controllers) + (["nmpc_rti"] if "nmpc" in sc.controllers else [])):
             cls = ctrls.get(c)
             if cls is not None and supports(cls, sc):  # the default backend by name: one run, not two
-                specs.append(_spec(sc.name, c, getattr(cls, "default_backend", None) if cls.uses_backend else None))
+                specs.append(_spec(sc.name, c, cls.default_backend if cls.uses_backend else None))
     out = []
     for x in _dedupe(specs):
         steps = x.n_steps or int(round(scs[x.scenario].duration / scs[x.scenario].dt))
@@ -417,8 +439,9 @@ def skip_after_timeouts(suite_name: str | None) -> int | None:
 
 
 def suite(name: str) -> list[RunSpec]:
+    """The named suite's runs (``SUITES``)."""
     if name not in _BUILDERS:
-        raise ValueError(f"unknown suite {name!r}; choose one of {sorted(_BUILDERS)}")
+        raise SpecError("suite", name, f"unknown suite; accepted: {_names(_BUILDERS)}")
     return _BUILDERS[name]()
 
 
@@ -431,71 +454,271 @@ def _split(values) -> list[str]:
     return out
 
 
+# ---- validation ------------------------------------------------------------------------------
+#: build_specs argument / RunSpec field -> the `cablebench run` flag that sets it
+FLAGS = {"suite": "--suite", "scenario": "--scenario", "controller": "--controller", "backend": "--backend",
+         "settings": "--settings", "horizon": "--horizon", "seeds": "--seed", "seed": "--seed",
+         "repeats": "--repeats", "repeat": "--repeats", "n_steps": "--steps", "duration": "--duration",
+         "substeps": "--substeps", "options": "--option", "time_limit": "--time-limit"}
+RESERVED_OPTIONS = ("horizon", "backend", "settings")  # constructor arguments, set by their own fields
+
+
+class SpecError(ValueError):
+    """A selection or run spec that cannot run, refused before any run starts: ``field`` is
+    the argument at fault (a build_specs keyword or RunSpec field; ``FLAGS`` names its CLI
+    flag), ``value`` the bad value, ``problem`` what is wrong and what is accepted."""
+
+    def __init__(self, field: str, value: Any, problem: str) -> None:
+        self.field, self.value, self.problem = field, value, problem
+        super().__init__(self.message(field))
+
+    def message(self, name: str | None = None) -> str:
+        """One line: ``name`` (default: the field), the value, the problem."""
+        return f"{name or self.field} {_show(self.value)}: {self.problem}"
+
+    def for_cli(self) -> str:
+        return self.message(FLAGS.get(self.field, self.field))
+
+
+def _show(value: Any) -> str:
+    return value if isinstance(value, str) else repr(value)
+
+
+def _names(values: Iterable[Any]) -> str:
+    return ", ".join(str(v) for v in values) or "none"
+
+
+def _integer(field: str, value: Any, low: int) -> int:
+    """``value`` as an integer >= ``low`` (an integral float or a numeric string too)."""
+    try:
+        if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+            raise ValueError
+        out = int(value)
+    except (TypeError, ValueError, OverflowError):
+        raise SpecError(field, value, f"not an integer; accepted: an integer >= {low}") from None
+    if out < low:
+        raise SpecError(field, value, f"out of range; accepted: an integer >= {low}")
+    return out
+
+
+def _positive(field: str, value: Any) -> float:
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise SpecError(field, value, "not a number; accepted: a number > 0") from None
+    if not (math.isfinite(out) and out > 0):
+        raise SpecError(field, value, "out of range; accepted: a finite number > 0")
+    return out
+
+
+def _option_text(options: dict) -> str:
+    return ", ".join(f"{k}={v!r}" for k, v in options.items())
+
+
+def _systems(cls) -> str:
+    allowed = cls.supported_systems
+    allowed = [allowed] if isinstance(allowed, (str, int)) else list(allowed or [])
+    return " or ".join(f"{a}-quad systems" if isinstance(a, int) else f"system {a!r}" for a in allowed)
+
+
+def validate_spec(spec: RunSpec, *, allowed: dict[str, list[str]] | None = None) -> None:
+    """Refuse a spec that cannot run (SpecError naming the field, the value, what is
+    accepted): unknown names, a scenario the controller cannot control, a backend it cannot
+    use, a profile or horizon it has no use for, numbers out of range, options its schema
+    refuses (``Controller.check_arguments``). ``allowed``: controller -> its backends, if
+    already computed."""
+    from solvers.types import PROFILES
+
+    scs, ctrls = scenarios(), controllers()
+    if spec.scenario not in scs:
+        raise SpecError("scenario", spec.scenario, f"unknown scenario; accepted: {_names(scs)}")
+    if spec.controller not in ctrls:
+        raise SpecError("controller", spec.controller, f"unknown controller; accepted: {_names(ctrls)}")
+    sc, cls = scs[spec.scenario], ctrls[spec.controller]
+    if not supports(cls, sc):
+        raise SpecError("controller", spec.controller, f"cannot control scenario {sc.name!r} (system "
+                        f"{sc.system!r}); accepted: {_systems(cls)}")
+    if spec.backend is not None and not cls.uses_backend:
+        raise SpecError("backend", spec.backend, f"controller {spec.controller!r} solves no optimisation "
+                                                 "problem; give no backend")
+    if spec.backend is not None:
+        ok = allowed[spec.controller] if allowed and spec.controller in allowed else usable_backends(cls)
+        if spec.backend not in ok:
+            raise SpecError("backend", spec.backend, f"not a backend of controller {spec.controller!r}; "
+                                                     f"accepted: {_names(ok)}")
+    if spec.settings not in PROFILES:
+        raise SpecError("settings", spec.settings, f"unknown accuracy profile; accepted: {_names(PROFILES)}")
+    if spec.settings != "default" and not cls.uses_backend:
+        raise SpecError("settings", spec.settings, f"controller {spec.controller!r} solves no optimisation "
+                                                   "problem; give no accuracy profile")
+    if spec.horizon is not None:
+        if not cls.has_horizon():
+            raise SpecError("horizon", spec.horizon, f"controller {spec.controller!r} has no prediction "
+                                                     "horizon; give no horizon")
+        _integer("horizon", spec.horizon, 1)
+    _integer("seed", spec.seed, 0)
+    _integer("repeat", spec.repeat, 0)
+    _integer("substeps", spec.substeps, 1)
+    if spec.n_steps is not None:
+        _integer("n_steps", spec.n_steps, 1)
+    if spec.duration is not None:
+        _positive("duration", spec.duration)
+        if round(float(spec.duration) / sc.dt) < 1:
+            raise SpecError("duration", spec.duration, f"shorter than one control step of scenario "
+                                                       f"{sc.name!r}; accepted: >= {sc.dt:g} s")
+    if spec.time_limit is not None:
+        _positive("time_limit", spec.time_limit)
+    options = dict(spec.options)
+    for key in options:
+        if key in RESERVED_OPTIONS:
+            raise SpecError("options", _option_text(options), f"{key!r} is not a controller option: set it "
+                                                              f"with the {key} field ({FLAGS[key]})")
+    try:
+        cls.check_arguments(backend=spec.backend, settings=spec.settings, horizon=spec.horizon, options=options)
+    except ValueError as exc:  # with the fields above checked, only the options are left
+        raise SpecError("options", _option_text(options), str(exc)) from None
+
+
+def validate_specs(specs: Iterable[RunSpec]) -> None:
+    """:func:`validate_spec` for every spec (the backend lists computed once)."""
+    installed = installed_backends()
+    allowed = {c: usable_backends(cls, installed) for c, cls in controllers().items()}
+    for s in specs:
+        validate_spec(s, allowed=allowed)
+
+
 def build_specs(suite_name: str | None = None, *, scenario=None, controller=None, backend=None,
                 settings=None, horizon=None, seeds=None, repeats: int = 1, n_steps: int | None = None,
                 duration: float | None = None, substeps: int | None = None,
                 options: dict | None = None) -> list[RunSpec]:
-    """The runs one ``cablebench run`` asks for.
+    """The runs one ``cablebench run`` asks for, validated (SpecError before any run).
 
     With a suite name (or with no selection at all, the default suite) the suite's runs are
     filtered by the given scenarios / controllers / backends and overridden by the given
     settings / horizons / steps, then multiplied by seeds and repeats. With ``scenario`` or
     ``controller`` and no suite, the explicit grid: scenarios (all if none) x controllers
-    (all compatible if none) x backends (given ones, ``all``, or the controller's default)."""
+    (all compatible if none) x backends (given ones the controller can use, ``all``, or the
+    controller's default); pairs that do not apply are left out. Settings go to
+    optimisation-based controllers, horizons to those with a horizon, each option to the
+    controllers that declare it; a value that applies to no run is an error."""
+    from solvers.types import PROFILES
+
     sc_names, c_names, b_names = _split(scenario), _split(controller), _split(backend)
     settings_l = _split(settings) or None
-    horizons = [int(h) for h in _split(horizon)] or None
-    seeds_l = [int(s) for s in _split(seeds)] or [0]
+    horizons = [_integer("horizon", h, 1) for h in _split(horizon)] or None
+    seeds_l = [_integer("seeds", s, 0) for s in _split(seeds)] or [0]
+    repeats = _integer("repeats", repeats, 1)
+    n_steps = None if n_steps is None else _integer("n_steps", n_steps, 1)
+    substeps = None if substeps is None else _integer("substeps", substeps, 1)
+    duration = None if duration is None else _positive("duration", duration)
+    options = dict(options or {})
     ctrls, scs = controllers(), scenarios()
     for n in sc_names:
         if n not in scs:
-            raise ValueError(f"unknown scenario {n!r}; choose one of {sorted(scs)}")
+            raise SpecError("scenario", n, f"unknown scenario; accepted: {_names(scs)}")
     for n in c_names:
         if n not in ctrls:
-            raise ValueError(f"unknown controller {n!r}; choose one of {sorted(ctrls)}")
+            raise SpecError("controller", n, f"unknown controller; accepted: {_names(ctrls)}")
+    for st in settings_l or []:
+        if st not in PROFILES:
+            raise SpecError("settings", st, f"unknown accuracy profile; accepted: {_names(PROFILES)}")
     installed = installed_backends()
+    allowed = {c: usable_backends(cls, installed) for c, cls in ctrls.items()}
+    every_backend = list(dict.fromkeys(b for c in (c_names or ctrls) for b in allowed[c]))
+    whose = f"controller {', '.join(c_names)}" if c_names else "any controller"
+    for b in b_names:
+        if b != "all" and not every_backend:
+            raise SpecError("backend", b, f"{whose} solves no optimisation problem; give no backend")
+        if b != "all" and b not in every_backend:
+            raise SpecError("backend", b, f"not a backend of {whose}; accepted: {_names(every_backend)}")
     if suite_name is None and (sc_names or c_names):
         base = []
         for sn in sc_names or list(scs):
-            sc = scs[sn]
             for cn in c_names or list(ctrls):
                 cls = ctrls[cn]
-                if not supports(cls, sc):
-                    if c_names and sc_names:  # asked for explicitly: run it and record the failure
-                        base.append(_spec(sn, cn, None))
+                if not supports(cls, scs[sn]):
                     continue
-                if cls.uses_backend:
-                    if not b_names:
-                        bs = [None]
-                    elif b_names == ["all"]:
-                        bs = backends_for(cls, installed) or [None]
-                    else:
-                        bs = b_names
-                else:
+                if not cls.uses_backend:
                     bs = [None]
+                elif not b_names:
+                    bs = [None]
+                elif b_names == ["all"]:
+                    bs = backends_for(cls, installed) or [None]
+                else:
+                    bs = [b for b in b_names if b in allowed[cn]]
                 base += [_spec(sn, cn, b) for b in bs]
+        for cn in c_names:
+            if not any(s.controller == cn for s in base):
+                cls = ctrls[cn]
+                where = [n for n in (sc_names or scs) if supports(cls, scs[n])]
+                raise SpecError("controller", cn, f"can run on none of the selected scenarios ({_names(sc_names)})"
+                                + (f" with backend {_names(b_names)}" if where and b_names else "")
+                                + f"; accepted: {_systems(cls) or 'every system'}")
+        for sn in sc_names:
+            if not any(s.scenario == sn for s in base):
+                raise SpecError("scenario", sn, f"none of the selected controllers ({_names(c_names)}) can control "
+                                                f"it (system {scs[sn].system!r})")
     else:
-        base = suite(suite_name or "default")
-        if sc_names:
-            base = [s for s in base if s.scenario in sc_names]
-        if c_names:
-            base = [s for s in base if s.controller in c_names]
+        name = suite_name or "default"
+        base = suite(name)
+        for fld, names in (("scenario", sc_names), ("controller", c_names)):
+            if names:
+                kept = [s for s in base if getattr(s, fld) in names]
+                if not kept:
+                    raise SpecError(fld, names[0], f"not in suite {name!r}; accepted: "
+                                                   f"{_names(dict.fromkeys(getattr(s, fld) for s in base))}")
+                base = kept
         if b_names and b_names != ["all"]:
-            base = [s for s in base if s.backend in b_names or (s.backend is None and not ctrls[s.controller].uses_backend)]
+            kept = [s for s in base if s.backend in b_names or (s.backend is None and not ctrls[s.controller].uses_backend)]
+            if not any(s.backend in b_names for s in kept):
+                raise SpecError("backend", b_names[0], f"not a backend of suite {name!r}'s selection; accepted: "
+                                                       f"{_names(dict.fromkeys(s.backend for s in base if s.backend))}")
+            base = kept
+    selected = list(dict.fromkeys(s.controller for s in base))
+    optimising = [c for c in selected if ctrls[c].uses_backend]
+    if b_names and not optimising:
+        raise SpecError("backend", b_names[0], f"the selected controllers ({_names(selected)}) solve no optimisation "
+                                               "problem; give no backend")
+    if settings_l and not optimising:
+        raise SpecError("settings", settings_l[0], f"the selected controllers ({_names(selected)}) solve no "
+                                                   "optimisation problem; give no accuracy profile")
+    if horizons and not any(ctrls[c].has_horizon() for c in selected):
+        raise SpecError("horizon", horizons[0], f"the selected controllers ({_names(selected)}) have no prediction "
+                                                "horizon; give no horizon")
+    for key in options:
+        if key in RESERVED_OPTIONS:
+            raise SpecError("options", _option_text({key: options[key]}),
+                            f"{key!r} is not a controller option: set it with the {key} argument ({FLAGS[key]})")
+        if not any(ctrls[c].accepts_option(key) for c in selected):
+            known = "; ".join(f"{c}: {_names(ctrls[c].options_schema or {})}" for c in selected)
+            raise SpecError("options", _option_text({key: options[key]}),
+                            f"no selected controller has option {key!r}; accepted: {known}")
+    if "N" in options:  # the thesis' name of the horizon: one spelling, one run_id
+        if horizons:
+            raise SpecError("options", _option_text({"N": options["N"]}), f"the horizon is given twice (horizon "
+                                                                          f"{_names(horizons)}); give it once")
+        try:
+            horizons = [_integer("horizon", options["N"], 1)]
+        except SpecError as exc:
+            raise SpecError("options", _option_text({"N": options["N"]}), exc.problem) from None
+        del options["N"]
     out = []
-    opts = tuple(sorted((options or {}).items()))
     for s in base:
         cls = ctrls[s.controller]
-        for st in settings_l or [s.settings]:
-            for h in (horizons if horizons and uses_horizon(cls) else [s.horizon]):
+        opts = tuple(sorted((k, v) for k, v in options.items() if cls.accepts_option(k)))
+        for st in (settings_l if settings_l and cls.uses_backend else [s.settings]):
+            for h in (horizons if horizons and cls.has_horizon() else [s.horizon]):
                 for seed in seeds_l:
-                    for rep in range(max(1, int(repeats))):
+                    for rep in range(repeats):
                         out.append(dataclasses.replace(
-                            s, settings=st if cls.uses_backend else "default", horizon=h, seed=seed,
-                            repeat=rep, n_steps=n_steps if n_steps is not None else s.n_steps,
+                            s, settings=st, horizon=h, seed=seed, repeat=rep,
+                            n_steps=n_steps if n_steps is not None else s.n_steps,
                             duration=duration if duration is not None else s.duration,
                             substeps=substeps or s.substeps, options=opts or s.options))
-    return _dedupe(out)
+    out = _dedupe(out)
+    for spec in out:
+        validate_spec(spec, allowed=allowed)
+    return out
 
 
 # ---- QP problem classes (micro-benchmarks, qpbenchmark export) ----------------------------
@@ -522,19 +745,20 @@ def lq_tracking(inst, *, horizon: int = 20, k: int = 0, x0=None, rotor_limits: b
                       soft=soft).lq_at(k, x0)
 
 
-def _game_controller(inst):
+def _game_controller(inst, horizon: int | None):
     from problems.controllers import make_controller
 
-    return make_controller("game", inst, N=inst.scenario.horizon)  # its own recursions: no session
+    return make_controller("game", inst, horizon=horizon)  # its own recursions: no session
 
 
 def game_team(inst, *, horizon: int | None = None, k: int = 0, x0=None):
     """The game's team QP at step k (``problems.game.team_lq``): both players minimise the
     leader's cost J1 over the stacked input [u1; u2], unconstrained, in deviation coordinates
-    about the trim (what the "game" controller solves first every step)."""
+    about the trim (what the "game" controller solves first every step), over ``horizon``
+    steps (None: the scenario's)."""
     from problems import game as G
 
-    ctl = _game_controller(inst)
+    ctl = _game_controller(inst, horizon)
     return G.team_lq(ctl.game_at(k, inst.x0 if x0 is None else np.asarray(x0, float)))
 
 
@@ -544,7 +768,7 @@ def game_follower(inst, *, horizon: int | None = None, k: int = 0, x0=None):
     into J2 (what the "game" controller solves second every step)."""
     from problems import game as G
 
-    ctl = _game_controller(inst)
+    ctl = _game_controller(inst, horizon)
     g = ctl.game_at(k, inst.x0 if x0 is None else np.asarray(x0, float))
     return G.follower_lq(g, G.design_incentive(g, G.solve_team(g), last_stage=ctl.last_stage))
 

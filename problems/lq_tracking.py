@@ -269,8 +269,8 @@ class LQTracking:
         """The LQData of step k at state x (for backends that take the OCP itself)."""
         p = self.params(k, x)
         lq = self.lq
-        q = -np.einsum("kij,kj->ki", lq.Q, p["x_ref"])
-        r = -np.einsum("kij,kj->ki", lq.R, p["u_ref"])
+        q = -np.matmul(lq.Q, p["x_ref"][..., None])[..., 0]
+        r = -np.matmul(lq.R, p["u_ref"][..., None])[..., 0]
         fields = dict(x0=p["x0"], q=q, r=r, x_ref=p["x_ref"], u_ref=p["u_ref"])
         if self.time_varying:
             A, B, c = self.linearization(k)

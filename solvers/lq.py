@@ -789,7 +789,11 @@ class ParametricQP:
     Attributes: ``form``, ``lq``, ``n_vars``, ``n_eq``, ``n_ineq`` (rows of G), ``n_slack``,
     ``P``, ``A`` (equality matrix or None), ``G`` (or None), ``u_index`` (n_blocks, nu)
     positions of the (block) inputs in z, ``x_index`` (N, nx) positions of x_1..x_N (sparse
-    form only, else None), ``slack_index``.
+    form only, else None), ``slack_index``, ``g_blocks`` (sparse form: the row counts of
+    G's three stage-major blocks: C/D rows, soft upper state rows, soft lower state rows),
+    ``g_stage`` (sparse form: for each G row the stage k of the (x_k, u_k) it constrains, for
+    a soft state row on x_{k+1} the k whose dynamics define x_{k+1}) and ``g_state_row``
+    (which G rows are soft state rows).
     """
 
     def __init__(self, lq: LQData, form: str = "sparse", *, dense_blocks: bool = False):
@@ -909,6 +913,7 @@ class ParametricQP:
         Ga_rows = 0
         parts = []
         h_base = []
+        g_stage: list[np.ndarray] = []
         self._h0_rows = np.zeros(0, dtype=np.int64)
         self._h0_sel = np.zeros(0, dtype=np.int64)
         if lq.d is not None:
@@ -938,11 +943,15 @@ class ParametricQP:
             parts.append((rr, self.slack_index[sm[sm >= 0]], None, None, -1.0))
             self._h0_rows = rowmap[0][fin[0]]
             self._h0_sel = np.nonzero(fin[0])[0]
+            g_stage.append(np.nonzero(fin)[0])
+        self.g_blocks = [Ga_rows]  # row counts: C/D rows, soft upper rows, soft lower rows
+        n_cd = Ga_rows
         # soft state rows
         hard_lb = np.full((N, nx), -np.inf) if lq.x_lb is None else lq.x_lb.copy()
         hard_ub = np.full((N, nx), np.inf) if lq.x_ub is None else lq.x_ub.copy()
         for sign, bnd in ((1.0, lq.x_ub), (-1.0, lq.x_lb)):
             if bnd is None or soft.nsx == 0:
+                self.g_blocks.append(0)
                 continue
             b = bnd[soft.x_k, soft.x_i]
             ok = np.isfinite(b)
@@ -952,10 +961,14 @@ class ParametricQP:
             parts.append((rr, self.slack_index[np.nonzero(ok)[0]], None, None, -1.0))
             h_base.append(sign * b[ok])
             Ga_rows += n
+            self.g_blocks.append(n)
+            g_stage.append(soft.x_k[ok])
         if soft.nsx:
             hard_lb[soft.x_k, soft.x_i] = -np.inf
             hard_ub[soft.x_k, soft.x_i] = np.inf
         self.n_ineq = Ga_rows
+        self.g_stage = np.concatenate(g_stage).astype(np.int64) if g_stage else np.zeros(0, np.int64)
+        self.g_state_row = np.arange(Ga_rows) >= n_cd
         if Ga_rows:
             Ga = _Assembly((Ga_rows, nz))
             for p in parts:
@@ -1128,14 +1141,14 @@ class ParametricQP:
             if q is not None:
                 raise ValueError("x_ref: give either q or x_ref, not both")
             xr = _param("x_ref", x_ref, (lq.nx,), lq.N + 1)
-            q = -np.einsum("kij,kj->ki", lq.Q, xr)
+            q = -np.matmul(lq.Q, xr[..., None])[..., 0]  # (einsum is 2x slower here)
         elif q is not None:
             q = _param_q(lq, q)
         if u_ref is not None:
             if r is not None:
                 raise ValueError("u_ref: give either r or u_ref, not both")
             ur = _param("u_ref", u_ref, (lq.nu,), lq.N)
-            r = -np.einsum("kij,kj->ki", lq.R, ur)
+            r = -np.matmul(lq.R, ur[..., None])[..., 0]
         elif r is not None:
             r = _param("r", r, (lq.nu,), lq.N)
         if x0 is None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import copy
 import math
+import weakref
 
 import numpy as np
 import qpsolvers
@@ -48,6 +49,21 @@ def _gap_solution(sol: qpsolvers.Solution) -> qpsolvers.Solution:
     return out
 
 
+_T: dict = {}
+
+
+def _transpose(M):
+    """M.T as CSR, cached per matrix object (by id, with a weak reference to tell a reused id)
+    while its values stay (checked against a copy: in-place writes invalidate it)."""
+    hit = _T.get(id(M))
+    if hit is None or hit[0]() is not M or not np.array_equal(hit[1], M.data):
+        if len(_T) > 64:
+            _T.clear()
+        hit = (weakref.ref(M), M.data.copy(), M.T.tocsr())
+        _T[id(M)] = hit
+    return hit[2]
+
+
 def fill_accuracy(
     res: QPResult,
     problem: qpsolvers.Problem,
@@ -56,23 +72,58 @@ def fill_accuracy(
 ) -> QPResult:
     """Set ``objective``, residuals, duality gap and ``cost_error`` of ``res`` in place.
 
-    ``objective`` is 1/2 x'Px + q'x + ``offset``: LQ problems pass the constant that makes
-    it the LQ cost, the same number whichever QP form was solved. Without a finite ``x``
-    everything stays NaN. Without complete duals the dual residual
-    and duality gap stay NaN (not computable), which ``QPResult.success`` treats as
-    "certify by cost error instead".
+    qpsolvers' definitions (``qpsolvers.Solution.primal_residual``, ``dual_residual``,
+    ``duality_gap``; rows with an infinite h left out of the gap as ``_gap_solution``
+    does), evaluated here directly: one product with each matrix, the transposes of A and G
+    cached per matrix object (``_transpose``), so a closed loop pays about half of what
+    building them and qpsolvers' Solution cost per solve. ``objective`` is 1/2 x'Px + q'x +
+    ``offset``. Without a finite ``x`` everything stays NaN; without complete duals the
+    dual residual and duality gap stay NaN, which ``QPResult.success`` treats as "certify
+    by cost error instead".
     """
     x = res.x
     if x is None or x.shape != problem.q.shape or not np.all(np.isfinite(x)):
         return res
-    sol = qpsolvers.Solution(problem)
-    sol.found, sol.x, sol.y, sol.z, sol.z_box = True, x, res.y, res.z, res.z_box
-    res.objective = objective(problem, x) + offset
-    res.primal_residual = float(sol.primal_residual())
-    if _duals_complete(problem, res):
-        res.dual_residual = float(sol.dual_residual())
-        res.duality_gap = float(_gap_solution(sol).duality_gap())
-    ref = reference.objective if isinstance(reference, QPResult) else reference
+    P, q, G, h, A, b, lb, ub = problem.P, problem.q, problem.G, problem.h, problem.A, problem.b, problem.lb, problem.ub
+    Px = P @ x
+    res.objective = float(0.5 * x @ Px + q @ x) + offset
+    parts = [0.0]
+    if G is not None:
+        parts.append(float(np.max(G @ x - h)))
+    if A is not None:
+        parts.append(float(np.max(np.abs(A @ x - b))))
+    if lb is not None:
+        parts.append(float(np.max(lb - x)))
+    if ub is not None:
+        parts.append(float(np.max(x - ub)))
+    res.primal_residual = max(parts)
+    complete = not ((A is not None and res.y is None) or (G is not None and res.z is None)
+                    or ((lb is not None or ub is not None) and res.z_box is None))
+    if complete:
+        r = Px + q
+        if A is not None:
+            r += (_transpose(A) if sp.issparse(A) else A.T) @ res.y
+        if G is not None:
+            r += (_transpose(G) if sp.issparse(G) else G.T) @ res.z
+        if res.z_box is not None and (lb is not None or ub is not None):
+            r += res.z_box
+        res.dual_residual = float(np.max(np.abs(r))) if r.size else 0.0
+        gap = float(x @ Px + q @ x)
+        if A is not None:
+            gap += float(b @ res.y)
+        if G is not None:
+            fin = np.isfinite(h)
+            gap += float(h[fin] @ res.z[fin])
+        if res.z_box is not None and (lb is not None or ub is not None):
+            zb = res.z_box
+            if lb is not None:
+                m = (zb < 0) & np.isfinite(lb)
+                gap += float(lb[m] @ zb[m])
+            if ub is not None:
+                m = (zb > 0) & np.isfinite(ub)
+                gap += float(ub[m] @ zb[m])
+        res.duality_gap = abs(gap)
+    ref = reference.objective if hasattr(reference, "objective") else reference
     if ref is not None and math.isfinite(ref):
         res.cost_error = abs(res.objective - ref) / max(1.0, abs(ref))
     return res

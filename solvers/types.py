@@ -52,7 +52,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 import scipy.sparse as sp
@@ -191,8 +191,10 @@ def _absmax(M: Any) -> float:
     return float(np.abs(data).max()) if data.size else 0.0
 
 
-def check_matrices(problem: Any) -> None:
-    """Validate the matrices of a qpsolvers.Problem: shapes, finiteness, symmetric P.
+def check_matrices(problem: Any, *, convexity: bool = True) -> None:
+    """Validate the matrices of a qpsolvers.Problem: shapes, finiteness, symmetric and
+    positive semidefinite P (:func:`check_convex`; ``convexity=False`` skips it, for a
+    session whose P has not changed since it was last checked).
 
     Raises ValueError naming the faulty entry and the fix. Split from the vector checks so
     a session validates matrices only when they change, and vectors on every solve.
@@ -218,10 +220,187 @@ def check_matrices(problem: Any) -> None:
             f"P is not symmetric (max |P - P^T| = {asym:.3g}); pass the symmetric part "
             "(P + P.T) / 2, which defines the same quadratic cost"
         )
+    if convexity:
+        check_convex(P)
+
+
+# ---- convexity ----------------------------------------------------------------------------
+#: P passes when P + tol I is positive semidefinite, tol = PSD_RTOL x the scale (largest
+#: absolute row sum, which bounds the spectral norm) of the connected block of P the
+#: variable belongs to, but at least PSD_NOISE x the scale of the whole P (rounding noise in
+#: an otherwise empty block is no curvature). 1e-9 is far above the rounding error of an
+#: eigenvalue of P as the suite builds it (about n eps ||P|| = 3e-12 ||P|| for the condensed
+#: N = 900 MPC Hessian), and far below any curvature a cost weight means.
+PSD_RTOL = 1e-9
+PSD_NOISE = 1e-13
+EIG_MAX = 64  # blocks up to this size: dense eigenvalues (batched by size)
+DENSE_MAX = 3000  # larger blocks: dense Cholesky up to this size (or when dense), sparse LDL^T beyond
+_ROWS = 1024  # dense P: rows per chunk of the row sums (bounds the temporary's size)
+
+
+class NonConvexError(ValueError):
+    """P is not positive semidefinite: the QP is non-convex and is refused before any solve."""
+
+
+def check_convex(P: Any) -> None:
+    """Raise :class:`NonConvexError` unless P (symmetric) is PSD within the tolerance above.
+
+    Scales to the suite's sizes: a Gershgorin (diagonal-dominance) certificate first, O(nnz),
+    which settles the diagonal Hessians of the sparse MPC forms at once; for sparse P the
+    rest is split into connected blocks (the variables coupled through P), each decided
+    alone: small ones by their eigenvalues (batched per size), larger ones by a Cholesky
+    factorisation of P_B + tol I (dense), or beyond ``DENSE_MAX`` an LDL^T without pivoting
+    (SuperLU, symmetric ordering: the signs of its pivots are the inertia). Dense P is one
+    block. Cost: once per matrix change (sessions validate matrices only then).
+    """
+    n = P.shape[0]
+    if n == 0:
+        return
+    if sp.issparse(P):
+        _check_convex_sparse(sp.csr_matrix(P))
+        return
+    P = np.asarray(P, dtype=float)
+    d = np.diagonal(P)
+    rows = np.concatenate([np.abs(P[i:i + _ROWS]).sum(axis=1) for i in range(0, n, _ROWS)])
+    scale = float(rows.max())
+    if np.all(d - (rows - np.abs(d)) >= -PSD_RTOL * scale):  # Gershgorin: every disc in [-tol, inf)
+        return
+    _check_block(P, np.arange(n), PSD_RTOL * scale, scale)
+
+
+def _check_convex_sparse(S: sp.csr_matrix) -> None:
+    from scipy.sparse.csgraph import connected_components
+
+    if not S.has_canonical_format:  # duplicates summed on a copy: the caller's matrix stays as given
+        S = S.copy()
+        S.sum_duplicates()
+    n = S.shape[0]
+    d = S.diagonal()
+    rows = np.bincount(np.repeat(np.arange(n), np.diff(S.indptr)), weights=np.abs(S.data), minlength=n)
+    margin = d - (rows - np.abs(d))
+    if np.all(margin >= 0):  # Gershgorin
+        return
+    n_blocks, label = connected_components(S, directed=False)
+    scale = np.zeros(n_blocks)
+    np.maximum.at(scale, label, rows)
+    tol = np.maximum(PSD_RTOL * scale, PSD_NOISE * float(rows.max()))
+    uncertain = np.zeros(n_blocks, dtype=bool)
+    np.logical_or.at(uncertain, label, margin < -tol[label])
+    neg = np.flatnonzero(d < -tol[label])
+    if neg.size:  # e_i'Pe_i = P_ii < 0: a direction of negative curvature, no factorisation needed
+        i = int(neg[np.argmin(d[neg])])
+        _refuse(d[i], np.array([i]), tol[label[i]], scale[label[i]], exact=False)
+    blocks = np.flatnonzero(uncertain)
+    if not blocks.size:
+        return
+    order = np.argsort(label, kind="stable")  # variables grouped by block, ascending within each
+    sizes = np.bincount(label, minlength=n_blocks)
+    start = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    pos = np.empty(n, dtype=np.intp)
+    pos[order] = np.arange(n) - start[label[order]]
+    small = blocks[sizes[blocks] <= EIG_MAX]
+    if small.size:
+        _check_small_blocks(S, small, sizes, label, pos, order, start, tol, scale)
+    for b in blocks[sizes[blocks] > EIG_MAX]:
+        idx = order[start[b]:start[b] + sizes[b]]
+        _check_block(S[idx][:, idx], idx, tol[b], scale[b])
+
+
+def _check_small_blocks(S, blocks, sizes, label, pos, order, start, tol, scale) -> None:
+    """Eigenvalues of the blocks ``blocks`` (at most EIG_MAX variables), batched by size."""
+    coo = S.tocoo()
+    for size in np.unique(sizes[blocks]):
+        group = blocks[sizes[blocks] == size]
+        slot = np.full(len(sizes), -1)
+        slot[group] = np.arange(group.size)
+        keep = slot[label[coo.row]] >= 0
+        r, c = coo.row[keep], coo.col[keep]
+        stack = np.zeros((group.size, size, size))
+        stack[slot[label[r]], pos[r], pos[c]] = coo.data[keep]
+        shifted = stack + tol[group, None, None] * np.eye(size)
+        try:
+            np.linalg.cholesky(shifted)  # all positive definite: every block passes (the usual case)
+            continue
+        except np.linalg.LinAlgError:
+            pass
+        lam, vec = np.linalg.eigh(stack)
+        bad = lam[:, 0] < -tol[group]
+        if bad.any():
+            k = int(np.flatnonzero(bad)[np.argmin(lam[bad, 0])])
+            b = group[k]
+            idx = order[start[b]:start[b] + size]
+            _refuse(lam[k, 0], _support(idx, vec[k, :, 0]), tol[b], scale[b], exact=True)
+
+
+def _check_block(B: Any, idx: np.ndarray, tol: float, scale: float) -> None:
+    """One block of P (dense array or sparse, variables ``idx`` of P): refuse it unless
+    B + tol I is positive definite (positive semidefinite B passes)."""
+    from scipy.linalg import lapack
+
+    m = B.shape[0]
+    if m <= EIG_MAX:
+        lam, vec = np.linalg.eigh(B.toarray() if sp.issparse(B) else B)
+        if lam[0] < -tol:
+            _refuse(lam[0], _support(idx, vec[:, 0]), tol, scale, exact=True)
+        return
+    if sp.issparse(B) and (m <= DENSE_MAX or B.nnz > 0.1 * m * m):
+        B = B.toarray()
+    if not sp.issparse(B):
+        F = np.array(B, dtype=float, order="F")
+        F.flat[:: m + 1] += tol
+        _, info = lapack.dpotrf(F, lower=1, clean=0, overwrite_a=1)
+        if info > 0:  # the leading minor of order info is not positive definite
+            _refuse_minor(B, idx, info, tol, scale)
+        return
+    from scipy.sparse.linalg import splu
+
+    shifted = (B + tol * sp.identity(m)).tocsc()
+    try:
+        lu = splu(shifted, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                  options=dict(SymmetricMode=True))
+    except RuntimeError:  # an exactly zero pivot: B + tol I is singular, so B has an eigenvalue <= -tol
+        _refuse(-tol, idx, tol, scale, exact=False)
+    pivots = lu.U.diagonal()
+    if not np.array_equal(lu.perm_r, lu.perm_c):  # pivoting happened: inertia unknown, decide densely
+        _check_block(B.toarray(), idx, tol, scale)
+    elif np.any(pivots <= 0):  # LDL^T of the symmetric permutation: a pivot <= 0 is an eigenvalue < -tol
+        k = int(np.argmax(pivots <= 0)) + 1
+        order = np.argsort(lu.perm_c)  # the factorised matrix is B[order][:, order]
+        _refuse_minor(B[order][:, order], idx[order], k, tol, scale)
+
+
+def _refuse_minor(B: Any, idx: np.ndarray, k: int, tol: float, scale: float) -> None:
+    """Refuse a block whose leading k x k minor (+ tol I) is not positive definite: by
+    interlacing, that minor's smallest eigenvalue bounds P's from above (a witness)."""
+    if k > DENSE_MAX:  # too large to take apart: the failed factorisation is the witness
+        _refuse(-tol, idx[:k], tol, scale, exact=False)
+    M = B[:k, :k]
+    lam, vec = np.linalg.eigh(M.toarray() if sp.issparse(M) else np.asarray(M))
+    _refuse(lam[0], _support(idx[:k], vec[:, 0]), tol, scale, exact=False)
+
+
+def _support(idx: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """The variables where the eigenvector ``v`` (over ``idx``) is large, in index order."""
+    w = np.abs(v)
+    return np.sort(idx[w >= 0.25 * w.max()])
+
+
+def _refuse(lam: float, where: np.ndarray, tol: float, scale: float, *, exact: bool) -> NoReturn:
+    """Raise the error naming a negative eigenvalue of P (or a bound on one) and where it is."""
+    shown = ", ".join(str(int(i)) for i in where[:8]) + (", ..." if where.size > 8 else "")
+    value = f"{'' if exact else 'at most '}{lam:.3g}"
+    raise NonConvexError(
+        f"P is not positive semidefinite, so the QP is not convex: P has an eigenvalue of {value}, "
+        f"below the tolerance -{tol:.2g} ({PSD_RTOL:g} x the scale {scale:.3g} of that block of P), "
+        f"along variables [{shown}]. QP solvers may report a saddle point of a non-convex QP as "
+        "optimal; fix the cost (the signs of its weights, or how its Hessian is assembled) or "
+        "solve a non-convex problem with an NLP solver"
+    )
 
 
 def check_vectors(problem: Any) -> None:
-    """Validate the vectors of a qpsolvers.Problem against its matrices (see check_matrices)."""
+    """Validate the vectors of a qpsolvers.Problem against its matrices (see check_matrices):
+    shapes, finiteness, and lb <= ub (O(n), run on every solve)."""
     n = problem.P.shape[0]
     pairs = (("q", None, n, ""), ("h", "G", None, "+"), ("b", "A", None, ""),
              ("lb", None, n, "-"), ("ub", None, n, "+"))
@@ -241,4 +420,11 @@ def check_vectors(problem: Any) -> None:
             raise ValueError(f"{name} has shape {v.shape}; it must be a vector of length "
                              f"{expected} ({what})")
         _check_finite(name, v, allow)
+    lb, ub = problem.lb, problem.ub
+    if lb is not None and ub is not None and not np.all(lb <= ub):
+        i = int(np.flatnonzero(~(lb <= ub))[0])
+        raise ValueError(
+            f"lb[{i}] = {lb[i]:.6g} > ub[{i}] = {ub[i]:.6g}: the bounds of variable {i} contradict "
+            "each other, so the QP is infeasible; swap them or correct the data"
+        )
 

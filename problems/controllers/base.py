@@ -11,7 +11,9 @@ import numpy as np
 
 from problems.controllers.options import Option, OptionError, validate_options
 from problems.scenarios import ScenarioInstance
-from solvers.types import QPResult
+from solvers.types import QPResult, Status, get_profile
+
+_HORIZON = Option(int, low=1, nullable=False)
 
 
 @dataclass
@@ -40,6 +42,14 @@ def verified(result: QPResult | None, settings: str) -> bool:
     return result is not None and result.success(settings)
 
 
+def failed_solve(backend: str | None, settings: Any, exc: BaseException) -> QPResult:
+    """A solve that raised, as a failed result (status error, the exception as its message):
+    a backend's crash is a failed solve like any other, recorded, never raised."""
+    name = settings if isinstance(settings, str) else getattr(settings, "name", "custom")
+    return QPResult(backend=backend or "", status=Status.ERROR, found=False, settings=name,
+                    message=f"{type(exc).__name__}: {exc}"[:500])
+
+
 class Controller(ABC):
     """Base class: ``setup`` builds the problems once (timed), ``control`` runs every step.
 
@@ -49,13 +59,19 @@ class Controller(ABC):
     - ``uses_backend``: whether ``backend`` picks the solver of an optimisation problem;
     - ``default_backend``: the backend used when none is given;
     - ``uses_horizon``: whether the controller has a prediction horizon (None: as
-      ``uses_backend``); the horizon is the constructor's ``horizon`` argument (default
-      the scenario's), never written into the scenario;
+      ``uses_backend``); ``self.horizon`` is the constructor's ``horizon`` argument (or
+      option ``N``; default the scenario's), None for a controller without one, never
+      written into the scenario. Reference windows come from the instance
+      (``inst.ref_window(k, n)``), which holds the last sample past the reference's end, so
+      any horizon works on any scenario;
     - ``supported_backends``: None (every installed backend), names or prefixes ending in
       "/", or a callable ``(installed) -> names``;
     - ``supported_systems``: None (all), or system names and quad counts;
-    - ``options_schema``: the options it accepts (``problems.controllers.options``);
-      ``validate_options`` checks user input against it before any run starts.
+    - ``options_schema``: the options it accepts (``problems.controllers.options``), read
+      by ``setup`` from ``self.options`` (typed, defaults filled in);
+      ``check_arguments`` checks backend, profile, horizon and options against all this
+      without a scenario, so a harness refuses a bad run before any starts;
+    - ``accept(result)``: the only rule by which ``control`` may apply a solve.
     """
 
     name: ClassVar[str]
@@ -69,24 +85,17 @@ class Controller(ABC):
 
     def __init__(self, inst: ScenarioInstance, *, backend: str | None = None,
                  settings: str = "default", horizon: int | None = None, **options: Any) -> None:
-        if backend is not None and not self.uses_backend:
-            raise ValueError(f"controller {self.name!r} solves no optimisation problem; do not pass a backend")
-        if horizon is not None and not self.has_horizon():
-            raise ValueError(f"controller {self.name!r} has no prediction horizon; do not pass a horizon")
-        if "N" in options and self.has_horizon():  # the thesis' name for the horizon
-            n = options.pop("N")
-            if horizon is not None and n != horizon:
-                raise ValueError(f"controller {self.name!r}: horizon={horizon!r} and option N={n!r} disagree; give one")
-            horizon = n
+        horizon, self.options = self.check_arguments(backend=backend, settings=settings, horizon=horizon,
+                                                     options=options)
         self.inst = inst
         self.system = inst.system
         self.backend = backend or self.default_backend
         self.settings = settings
-        self.options = self.validate_options(options)
-        h = horizon if horizon is not None else inst.scenario.horizon
-        if isinstance(h, bool) or int(h) != h or int(h) < 1:
-            raise ValueError(f"controller {self.name!r}: horizon must be a positive integer, got {h!r}")
-        self.horizon = int(h)
+        if not self.has_horizon():
+            horizon = None
+        elif horizon is None:
+            horizon = self._positive_horizon(inst.scenario.horizon)
+        self.horizon: int | None = horizon  # the prediction horizon this controller uses (None: it has none)
         t0 = time.perf_counter()
         self.setup()
         self.setup_time = time.perf_counter() - t0
@@ -95,6 +104,51 @@ class Controller(ABC):
     def has_horizon(cls) -> bool:
         """Whether the controller predicts over a horizon (``uses_horizon``, default ``uses_backend``)."""
         return bool(cls.uses_backend if cls.uses_horizon is None else cls.uses_horizon)
+
+    @classmethod
+    def check_arguments(cls, *, backend: str | None = None, settings: Any = "default",
+                        horizon: Any = None, options: Mapping[str, Any] | None = None
+                        ) -> tuple[int | None, dict[str, Any]]:
+        """Everything the constructor checks before it sees a scenario, so that a harness can
+        refuse a bad run before any starts: a backend or an accuracy profile only for a
+        controller that solves an optimisation problem (the profile one of
+        ``solvers.PROFILES``), a horizon (or option ``N``, its alias) only for one with a
+        horizon and then a positive integer, the options against ``options_schema``.
+        Returns (the horizon, None for the scenario's; the typed options with defaults).
+        Raises ValueError (:class:`OptionError` for options) naming what is wrong."""
+        options = dict(options or {})
+        if backend is not None and not cls.uses_backend:
+            raise ValueError(f"controller {cls.name!r} solves no optimisation problem; do not pass a backend "
+                             f"(got {backend!r})")
+        if isinstance(settings, str):
+            get_profile(settings)  # ValueError naming the profiles for an unknown name
+            if settings != "default" and not cls.uses_backend:
+                raise ValueError(f"controller {cls.name!r} solves no optimisation problem; do not pass an "
+                                 f"accuracy profile (got {settings!r})")
+        if "N" in options and cls.has_horizon():  # the thesis' name for the horizon
+            n = cls._positive_horizon(options.pop("N"), "option N")
+            if horizon is not None and n != cls._positive_horizon(horizon):
+                raise ValueError(f"controller {cls.name!r}: horizon={horizon!r} and option N={n!r} disagree; "
+                                 "give one")
+            horizon = n
+        if horizon is not None:
+            if not cls.has_horizon():
+                raise ValueError(f"controller {cls.name!r} has no prediction horizon; do not pass a horizon "
+                                 f"(got {horizon!r})")
+            horizon = cls._positive_horizon(horizon)
+        return horizon, cls.validate_options(options)
+
+    @classmethod
+    def _positive_horizon(cls, value: Any, what: str = "horizon") -> int:
+        try:
+            return _HORIZON.coerce(value)
+        except ValueError:
+            raise ValueError(f"controller {cls.name!r}: {what} must be a positive integer, got {value!r}") from None
+
+    @classmethod
+    def accepts_option(cls, name: str) -> bool:
+        """Whether option ``name`` means something to this controller (any, for an undeclared schema)."""
+        return cls.options_schema is None or name in cls.options_schema or (name == "N" and cls.has_horizon())
 
     @classmethod
     def validate_options(cls, options: Mapping[str, Any]) -> dict[str, Any]:

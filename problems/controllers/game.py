@@ -28,7 +28,8 @@ them: Q1_N = Qf, Q2_N = Q2.
 The comparison LQR is the "lqr" controller with the same scenario (the infinite-horizon
 regulator of J1's weights, no preview).
 
-Options: N (or horizon; default the scenario's), linearization ("trim" | "reference"),
+Horizon: ``self.horizon`` (the constructor's ``horizon`` or option ``N``; default the
+scenario's). Options (``GAME_SCHEMA``): linearization ("trim" | "reference"),
 model_substeps (RK4 substeps of the reference linearisation, default 1), follower
 ("best_response" | "team": play u2^t without solving the follower's problem),
 incentive (True), last_stage ("reaction" | "offset", see problems.game), Q2, Q2f, R21, R22,
@@ -36,8 +37,14 @@ time_limit, isolate (for the backend sessions).
 
 Reported solves (``ControlOutput.results``): the team solve, then the follower's solve. A
 recursion is reported as a QPResult with backend "game/recursion" and the residuals
-qpsolvers would compute on its sparse QP (``problems.game.kkt_residuals``). ``info``:
-incentive residual, follower deviation |u2_0 - u2^t_0|, max |P|, max |L|.
+qpsolvers would compute on its sparse QP (``problems.game.kkt_residuals``). A solve is
+applied only if the suite's verification accepts it (``Controller.accept``); otherwise
+(or if the backend raises) the step falls back: a failed team solve applies the last
+accepted team plan shifted to this step ("plan"), or the trim before any ("trim"); a
+failed follower solve lets the follower play the team's move u2^t, which the incentive
+makes its best reply ("team"). ``info``: status (the failed solve's, else the last
+solve's), fallback ("" when the solves were applied), message, incentive residual,
+follower deviation |u2_0 - u2^t_0|, max |P|, max |L|.
 """
 from __future__ import annotations
 
@@ -47,14 +54,51 @@ from typing import Any
 import numpy as np
 
 from problems import game as G
-from problems.controllers.base import ControlOutput, Controller
+from problems.controllers.base import ControlOutput, Controller, failed_solve
+from problems.controllers.options import Option
 from problems.discrete import DiscreteModel
 from problems.scenarios import ch6
 from solvers import open_session
 from solvers.types import QPResult, Status
 
 RECURSION = "game/recursion"
-_USABLE = (Status.OPTIMAL, Status.INACCURATE)
+_NX, _NU_PLAYER = 2 * (3 + 5 * 2), 4  # the game is two-quad only: 26 states, 4 inputs per player
+
+
+def _weight_check(n: int):
+    def check(value) -> None:
+        try:
+            a = np.asarray(value, float)
+        except (TypeError, ValueError):
+            raise ValueError(f"not numbers: {n} diagonal entries or a {n} x {n} matrix") from None
+        if a.shape not in ((n,), (n, n)) or not np.all(np.isfinite(a)):
+            raise ValueError(f"{n} finite diagonal entries or a {n} x {n} matrix, got shape {a.shape}")
+    return check
+
+
+def _weight_option(n: int, help: str) -> Option:
+    return Option(object, None, help, check=_weight_check(n),
+                  accepts=f"{n} diagonal entries or a {n} x {n} matrix (JSON lists)")
+
+
+GAME_SCHEMA = {
+    "linearization": Option(str, "trim", "model: linearised about the trim, or along the reference",
+                            choices=("trim", "reference"), nullable=False),
+    "model_substeps": Option(int, 1, "RK4 substeps of the reference linearisation", low=1, nullable=False),
+    "follower": Option(str, "best_response", "the follower solves its problem, or plays u2^t",
+                       choices=("best_response", "team"), nullable=False),
+    "incentive": Option(bool, True, "the leader announces the incentive (False: u1^t open loop)",
+                        nullable=False),
+    "last_stage": Option(str, "reaction", "the incentive's last stage (problems.game.design_incentive)",
+                         choices=("reaction", "offset"), nullable=False),
+    "Q2": _weight_option(_NX, "the follower's state weight (default chapter 6's)"),
+    "Q2f": _weight_option(_NX, "the follower's terminal weight (default Q2's diagonal)"),
+    "R21": _weight_option(_NU_PLAYER, "the follower's weight on the leader's input (default chapter 6's)"),
+    "R22": _weight_option(_NU_PLAYER, "the follower's weight on its own input (default chapter 6's)"),
+    "time_limit": Option(float, None, "s per backend solve", low=0.0, low_open=True),
+    "isolate": Option(bool, False, "backend solves in a worker process (hard time limit, crash isolation)",
+                      nullable=False),
+}
 
 
 def _jacobians_chunked(model: DiscreteModel, X: np.ndarray, U: np.ndarray, chunk: int = 100):
@@ -98,41 +142,31 @@ class GameController(Controller):
     uses_backend = True
     default_backend = None  # None: the recursions
     supported_systems = (2,)  # a leader and a follower
+    options_schema = GAME_SCHEMA
 
     def setup(self) -> None:
-        o = dict(self.options)
+        o = self.options
         inst, s = self.inst, self.system
         if s.n_quads != 2:
             raise ValueError(f"the game needs two quads (leader, follower); system "
                              f"{inst.scenario.system!r} has {s.n_quads}")
-        self.N = int(o.pop("N", o.pop("horizon", inst.scenario.horizon)))
-        if self.N < 1:
-            raise ValueError(f"N must be >= 1, got {self.N}")
-        self.linearization = o.pop("linearization", "trim")
-        if self.linearization not in ("trim", "reference"):
-            raise ValueError(f"linearization must be 'trim' or 'reference', got {self.linearization!r}")
-        substeps = int(o.pop("model_substeps", 1))
-        self.follower = o.pop("follower", "best_response")
-        if self.follower not in ("best_response", "team"):
-            raise ValueError(f"follower must be 'best_response' or 'team', got {self.follower!r}")
-        self.incentive = bool(o.pop("incentive", True))
-        self.last_stage = o.pop("last_stage", "reaction")
-        Q2 = _weight(o.pop("Q2", ch6.Q2), s.nx, "Q2")
-        Q2f = _weight(o.pop("Q2f", np.diag(Q2)), s.nx, "Q2f")
-        R21 = _weight(o.pop("R21", ch6.R21), 4, "R21")
-        R22 = _weight(o.pop("R22", ch6.R22), 4, "R22")
-        time_limit = o.pop("time_limit", None)
-        isolate = bool(o.pop("isolate", False))
-        if o:
-            raise ValueError(f"controller 'game': unknown options {sorted(o)}; known: N, linearization, "
-                             "model_substeps, follower, incentive, last_stage, Q2, Q2f, R21, R22, "
-                             "time_limit, isolate")
+        self.N = self.horizon
+        self.linearization = o["linearization"]
+        substeps = o["model_substeps"]
+        self.follower = o["follower"]
+        self.incentive = o["incentive"]
+        self.last_stage = o["last_stage"]
+        Q2 = _weight(ch6.Q2 if o["Q2"] is None else o["Q2"], s.nx, "Q2")
+        Q2f = _weight(np.diag(Q2) if o["Q2f"] is None else o["Q2f"], s.nx, "Q2f")
+        R21 = _weight(ch6.R21 if o["R21"] is None else o["R21"], 4, "R21")
+        R22 = _weight(ch6.R22 if o["R22"] is None else o["R22"], 4, "R22")
+        time_limit, isolate = o["time_limit"], o["isolate"]
         self.x_eq, self.u_eq = (np.asarray(v, float) for v in inst.trim)
         N, nx = self.N, s.nx
         R = inst.R
         if np.any(R[:4, 4:]) or np.any(R[4:, :4]):
             raise ValueError("the scenario's R couples the players' inputs; J1 needs blkdiag(R11, R12)")
-        # the full-state reference in deviation coordinates, one horizon past the end
+        # the full-state reference in deviation coordinates (game_at holds its last sample)
         X_ref, U_ref = inst.state_ref
         self._T = len(X_ref)
         self._dX = X_ref - self.x_eq
@@ -161,6 +195,7 @@ class GameController(Controller):
                 form = getattr(self.session, "lq_form", "sparse")
                 # compiled once (timed setup); time-varying models keep every block's pattern
                 self._team_qp = G.team_lq(self.game).compile(form, dense_blocks=self._A is not None)
+        self._plan: tuple[np.ndarray, np.ndarray, int] | None = None  # last accepted team (U1, U2, k)
         self.log: list[dict] = []
 
     # ---------------------------------------------------------------- per step
@@ -176,7 +211,8 @@ class GameController(Controller):
             fields.update(A=self._A[j], B1=self._B[j][:, :, :4], B2=self._B[j][:, :, 4:], c=self._c[j])
         return self.game.replace(**fields)
 
-    def _solve_team(self, g: G.LQGame) -> tuple[G.TeamSolution, QPResult]:
+    def _solve_team(self, g: G.LQGame) -> tuple[G.TeamSolution | None, QPResult]:
+        """The team optimum and its solve; None when the solve is not accepted."""
         t0 = time.perf_counter()
         if self.session is None:
             team = G.solve_team(g)
@@ -184,7 +220,7 @@ class GameController(Controller):
             data = G.team_arrays(g)
             res = recursion_result(data[:7] + (g.x0,), team.X, team.lq.U, team.lam1, team.cost1,
                                    t1 - t0, t1 - t0)
-            return team, res
+            return (team if self.accept(res) else None), res
         if self._team_qp is None:  # an LQ-native backend takes the LQData
             problem = G.team_lq(g)
         else:
@@ -194,20 +230,26 @@ class GameController(Controller):
             ub = np.concatenate([g.ub1, g.ub2], axis=1)
             problem = qp.problem(x0=g.x0, q=-np.einsum("kij,kj->ki", g.Q1, g.r1),
                                  r=-np.einsum("kij,kj->ki", self._Rt, ub))
-        res = self.session.solve(problem)
-        X = U = None
-        if res.status in _USABLE and res.x is not None and np.all(np.isfinite(res.x)):
-            if self._team_qp is None:
-                X, U = res.extra["X"], res.extra["U"]
-            elif res.x.shape == (self._team_qp.n_vars,):
-                X, U = self._team_qp.unpack(res.x)
-        if U is None:
-            raise RuntimeError(f"team solve by {self.backend!r} failed: {res.status}: {res.message}")
+        try:
+            res = self.session.solve(problem)
+        except Exception as exc:  # a backend that raises has failed this solve
+            return None, failed_solve(self.backend, self.settings, exc)
+        if not self.accept(res):
+            return None, res
+        if self._team_qp is None:
+            X, U = res.extra.get("X"), res.extra.get("U")
+        elif res.x.shape == (self._team_qp.n_vars,):
+            X, U = self._team_qp.unpack(res.x)
+        else:
+            X = U = None
+        if U is None or not np.all(np.isfinite(U)):
+            return None, res
         team = G.TeamSolution(g, X, U[:, :4], U[:, 4:], None)
         res.objective = team.cost1  # the LQ cost J1, as sessions report it for LQ problems
         return team, res
 
-    def _solve_follower(self, g: G.LQGame, strategy) -> tuple[np.ndarray, QPResult]:
+    def _solve_follower(self, g: G.LQGame, strategy) -> tuple[np.ndarray | None, QPResult]:
+        """The follower's reply U2 and its solve; None when the solve is not accepted."""
         t0 = time.perf_counter()
         if self.follower_session is None:
             data = G.follower_arrays(g, strategy)
@@ -216,18 +258,32 @@ class GameController(Controller):
             res = recursion_result(data[:7] + (g.x0,), sol.X, sol.U, sol.lam,
                                    g.cost2(sol.X, G.leader_actions(strategy, sol.X, sol.U), sol.U),
                                    t1 - t0, t1 - t0)
-            return sol.U, res
-        res = self.follower_session.solve(G.follower_lq(g, strategy))
-        if (res.status not in _USABLE or "U" not in res.extra
-                or not np.all(np.isfinite(res.extra["U"]))):
-            raise RuntimeError(f"follower solve by {self.backend!r} failed: {res.status}: {res.message}")
-        return res.extra["U"], res
+            return (sol.U if self.accept(res) else None), res
+        try:
+            res = self.follower_session.solve(G.follower_lq(g, strategy))
+        except Exception as exc:
+            return None, failed_solve(self.backend, self.settings, exc)
+        U2 = res.extra.get("U") if self.accept(res) else None
+        if U2 is None or not np.all(np.isfinite(U2)):
+            return None, res
+        return U2, res
 
     def control(self, k: int, x: np.ndarray) -> ControlOutput:
         g = self.game_at(k, x)
         team, team_res = self._solve_team(g)
         results = [team_res]
-        info: dict[str, Any] = {"k": k}
+        info: dict[str, Any] = {"k": k, "status": str(team_res.status), "fallback": "", "message": ""}
+        if team is None:  # the shifted last accepted team plan, or the trim before any
+            info["message"] = f"team solve: {team_res.status}: {team_res.message}"[:300]
+            if self._plan is not None:
+                U1, U2, k0 = self._plan
+                j = min(k - k0, self.N - 1)
+                du, info["fallback"] = np.concatenate([U1[j], U2[j]]), "plan"
+            else:
+                du, info["fallback"] = np.zeros(self.system.nu), "trim"
+            self.log.append(info)
+            return ControlOutput(u=self.u_eq + du, results=results, info=info)
+        self._plan = (team.U1, team.U2, k)
         if self.follower == "team":
             u1, u2 = team.U1[0], team.U2[0]
         else:
@@ -235,7 +291,13 @@ class GameController(Controller):
                    else G.no_incentive(g, team))
             U2, fres = self._solve_follower(g, inc)
             results.append(fres)
-            u2 = U2[0]
+            info["status"] = str(fres.status)
+            if U2 is None:  # the follower plays the team's move, its best reply under the incentive
+                info["message"] = f"follower solve: {fres.status}: {fres.message}"[:300]
+                info["fallback"] = "team"
+                u2 = team.U2[0]
+            else:
+                u2 = U2[0]
             u1 = inc(0, g.x0, u2)
             info.update(incentive_residual=inc.residual, infeasible_stages=len(inc.infeasible_stages),
                         follower_deviation=float(np.max(np.abs(u2 - team.U2[0]))),

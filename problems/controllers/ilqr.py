@@ -31,9 +31,10 @@ One iteration (Gauss-Newton iLQR: first-order dynamics, exact quadratic cost)
    ILQR is also a solver benchmark. QP backends are warm-started with a zero primal (the
    nominal itself) and the previous solve's dynamics multipliers (the costates, which
    converge with the iterates; shifted by one stage in receding horizon), option
-   ``qp_warm_start``. A failed solve (``not result.success()``, or an exception) is
-   recorded in the history and ends the iterations; the last nominal is kept. Nothing is
-   raised.
+   ``qp_warm_start``. A failed solve (one the suite's verification does not accept,
+   ``base.verified``, or an exception) is recorded in the history and ends the
+   iterations; the last nominal is kept (the controllers' fallback, reported as
+   ``info["fallback"] = "nominal"``). Nothing is raised.
 3. Time-varying feedback gains K_k of the same subproblem (backward Riccati pass on A_k,
    B_k, Q, R, Qf, eq. 4.17 up to the sign): ``K_k = -(R + B_k'S_{k+1}B_k)^-1 B_k'S_{k+1}A_k``,
    so that ``u = ū + K (x - x̄)`` (note the sign: K here is the negated thesis K).
@@ -59,7 +60,7 @@ with the constant LQR gain, which is exactly the ``lqr`` controller (tested).
 Controllers
 -----------
 ``ilqr`` (offline): in ``setup`` plan over the whole scenario (N = ``inst.n_steps``,
-2000 for the 40 s thesis runs) from ``inst.x0``, then track on the plant with
+2000 for the 40 s thesis runs, or option ``plan_steps``) from ``inst.x0``, then track on the plant with
 ``u = ū_k + K_k (x - x̄_k)`` (K_k the gains of the last backward pass: the policy that
 generated the final nominal; past the plan the last sample is held). Planning time is
 ``setup_time``. The planning solves are reported at step 0 (``ControlOutput.results`` of
@@ -68,18 +69,18 @@ tracking makes no solve), step 0's ``info`` carries the per-iteration history, a
 ``controller.plan`` the whole :class:`ILQRSolution`.
 
 ``ilqr_rh`` (receding horizon): every step a few iterations (option ``iterations``,
-default 2) over the horizon N (option ``horizon``, default ``scenario.horizon``) from the
-measured state, warm-started from the previous step's policy shifted by one sample (the
-appended last stage uses the LQR law), apply the first input. ``results`` holds that
-step's solves.
+default 2) over the controller's horizon N (``self.horizon``: the constructor's
+``horizon``, default ``scenario.horizon``) from the measured state, warm-started from the
+previous step's policy shifted by one sample (the appended last stage uses the LQR law),
+apply the first input. ``results`` holds that step's solves.
 
-Options: ``iterations`` (ilqr: 4, the thesis' number; ilqr_rh: 2), ``tol`` (1e-6),
-``converge`` (False; True: iterate to convergence, at most ``max_iterations`` = 50),
-``horizon`` (ilqr: the scenario; ilqr_rh: ``scenario.horizon``), ``model_substeps`` (1),
-``c1`` (1e-4), ``max_backtracks`` (10), ``threads`` (2: the Jacobians' CasADi map runs
-on this many threads), ``qp_warm_start`` (True), ``terminal`` ("scenario": the
-scenario's Qf, eq. 4.7; "lqr": the DARE solution P of the LQR, the usual receding-horizon
-tail cost, which a 1 s horizon with Qf = Q lacks).
+Options (``ILQR_SCHEMA``, ``ILQR_RH_SCHEMA``): ``iterations`` (ilqr: 4, the thesis'
+number; ilqr_rh: 2), ``tol`` (1e-6), ``converge`` (False; True: iterate to convergence, at
+most ``max_iterations`` = 50), ``plan_steps`` (ilqr only: the plan's length, default the
+whole scenario), ``model_substeps`` (1), ``c1`` (1e-4), ``max_backtracks`` (10),
+``threads`` (2: the Jacobians' CasADi map runs on this many threads), ``qp_warm_start``
+(True), ``terminal`` ("scenario": the scenario's Qf, eq. 4.7; "lqr": the DARE solution P
+of the LQR, the usual receding-horizon tail cost, which a 1 s horizon with Qf = Q lacks).
 """
 from __future__ import annotations
 
@@ -90,16 +91,43 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from problems.controllers.base import ControlOutput, Controller
+from problems.controllers.base import ControlOutput, Controller, failed_solve, verified
+from problems.controllers.options import Option, validate_options
 from problems.discrete import DiscreteModel
 from solvers.lq import LQData, tracking_lq
 from solvers.types import QPResult, Status
 
 __all__ = ["ILQR", "ILQRSolution", "IterationRecord", "ILQRController", "ILQRRHController",
-           "plan_scenario", "ILQR_OPTIONS"]
+           "plan_scenario", "ILQR_SCHEMA", "ILQR_RH_SCHEMA"]
 
-ILQR_OPTIONS = ("iterations", "tol", "converge", "max_iterations", "horizon", "model_substeps",
-                "c1", "max_backtracks", "threads", "qp_warm_start", "terminal")
+
+def _schema(iterations: int) -> dict[str, Option]:
+    return {
+        "iterations": Option(int, iterations, "LQ solves after the LQR nominal (unless converge)", low=0,
+                             nullable=False),
+        "tol": Option(float, 1e-6, "stop once the relative cost decrease falls below this", low=0.0,
+                      nullable=False),
+        "converge": Option(bool, False, "iterate to convergence, at most max_iterations", nullable=False),
+        "max_iterations": Option(int, 50, "cap on the iterations with converge", low=1, nullable=False),
+        "model_substeps": Option(int, 1, "RK4 substeps of the controller's model per sample", low=1,
+                                 nullable=False),
+        "c1": Option(float, 1e-4, "Armijo constant of the line search", low=0.0, low_open=True, high=1.0,
+                     nullable=False),
+        "max_backtracks": Option(int, 10, "step halvings before the line search fails", low=0,
+                                 nullable=False),
+        "threads": Option(int, 2, "threads of the Jacobians' CasADi map", low=1, nullable=False),
+        "qp_warm_start": Option(bool, True, "warm-start QP backends (zero primal, previous costates)",
+                                nullable=False),
+        "terminal": Option(str, "scenario", "terminal weight: the scenario's Qf (eq. 4.7) or the LQR's "
+                           "DARE solution", choices=("scenario", "lqr"), nullable=False),
+    }
+
+
+#: the offline planner's options (ilqr, and the planning half of pd_planner)
+ILQR_SCHEMA = {**_schema(4), "plan_steps": Option(int, None, "plan length in samples (default: the "
+                                                               "whole scenario)", low=1)}
+#: the receding-horizon controller's options (its horizon is the constructor's ``horizon``)
+ILQR_RH_SCHEMA = _schema(2)
 
 
 # --------------------------------------------------------------------------------------
@@ -217,12 +245,6 @@ def evaluator(system, dt: float, substeps: int = 1, threads: int = 2) -> _Evalua
 # --------------------------------------------------------------------------------------
 # the algorithm
 # --------------------------------------------------------------------------------------
-def _failed(backend: str, settings: Any, exc: BaseException) -> QPResult:
-    return QPResult(backend=backend, status=Status.ERROR, found=False,
-                    settings=settings if isinstance(settings, str) else getattr(settings, "name", "custom"),
-                    message=f"{type(exc).__name__}: {exc}")
-
-
 class ILQR:
     """Gauss-Newton iterative LQR on a DiscreteModel with a quadratic tracking cost.
 
@@ -321,7 +343,7 @@ class ILQR:
                 raise RuntimeError(f"backend {self.backend!r} could not be opened: {self._session_error}")
             res = session.solve(lq, warm_start=self._warm(lq.N, shift))
         except Exception as exc:  # recorded, never raised (a broken backend ends the iterations)
-            res = _failed(self.backend, self.settings, exc)
+            res = failed_solve(self.backend, self.settings, exc)
         self._last = res if res.found else None
         return res
 
@@ -379,7 +401,7 @@ class ILQR:
             t3 = time.perf_counter()
             rec.result = res
             rec.times = {"jacobians": t1 - t0, "solve_call": t2 - t1, "gains": t3 - t2}
-            step = self._step(res, lq, N) if res.success() else None
+            step = self._step(res, lq, N) if verified(res, self.settings) else None
             if step is None:
                 rec.status = stop = "solve_failed"
                 break
@@ -422,13 +444,6 @@ class ILQR:
 # --------------------------------------------------------------------------------------
 # building from a scenario
 # --------------------------------------------------------------------------------------
-def _options(options: dict, extra: tuple[str, ...] = ()) -> dict:
-    unknown = set(options) - set(ILQR_OPTIONS) - set(extra)
-    if unknown:
-        raise ValueError(f"unknown ILQR option(s) {sorted(unknown)}; choose from {sorted(ILQR_OPTIONS + extra)}")
-    return options
-
-
 def _check_backend(backend: str) -> None:
     from solvers import available_backends
 
@@ -438,40 +453,46 @@ def _check_backend(backend: str) -> None:
 
 
 def make_ilqr(inst, backend: str, settings: Any, options: dict) -> ILQR:
+    """The ILQR of a scenario: its model, Q, R, the terminal weight and line search of ``options``
+    (``ILQR_SCHEMA``; defaults for what is not given)."""
     from problems.controllers.lqr import LQRController
 
-    ev = evaluator(inst.system, inst.dt, options.get("model_substeps", 1), options.get("threads", 2))
+    o = validate_options("ilqr", ILQR_SCHEMA, options)
+    ev = evaluator(inst.system, inst.dt, o["model_substeps"], o["threads"])
     lqr = LQRController(inst)
-    terminal = options.get("terminal", "scenario")
-    if terminal not in ("scenario", "lqr"):
-        raise ValueError(f"terminal must be 'scenario' (the scenario's Qf) or 'lqr' (the DARE "
-                         f"solution of the LQR), got {terminal!r}")
-    Qf = inst.Qf if terminal == "scenario" else lqr.P
-    return ILQR(ev, inst.Q, inst.R, Qf, K_lqr=lqr.K, backend=backend, settings=settings,
-                c1=options.get("c1", 1e-4), max_backtracks=options.get("max_backtracks", 10),
-                qp_warm_start=options.get("qp_warm_start", True))
+    Qf = inst.Qf if o["terminal"] == "scenario" else lqr.P
+    return ILQR(ev, inst.Q, inst.R, Qf, K_lqr=lqr.K, backend=backend, settings=settings, c1=o["c1"],
+                max_backtracks=o["max_backtracks"], qp_warm_start=o["qp_warm_start"])
 
 
-def _iterations(options: dict, default: int) -> int:
-    if options.get("converge", False):
-        return int(options.get("max_iterations", 50))
-    n = int(options.get("iterations", default))
-    if n < 0:
-        raise ValueError(f"iterations must be >= 0, got {n}")
-    return n
+def _iterations(o: dict) -> int:
+    return o["max_iterations"] if o["converge"] else o["iterations"]
 
 
 def plan_scenario(inst, backend: str = "riccati", settings: Any = "default", **options) -> ILQRSolution:
-    """Offline ILQR plan over the whole scenario (or ``horizon`` steps) from ``inst.x0``."""
-    _options(options)
-    N = int(options.get("horizon") or inst.n_steps)
-    ilqr = make_ilqr(inst, backend, settings, options)
+    """Offline ILQR plan over the whole scenario (or ``plan_steps`` steps) from ``inst.x0``;
+    ``options`` as ``ILQR_SCHEMA`` (OptionError for anything else)."""
+    o = validate_options("ilqr", ILQR_SCHEMA, options)
+    N = o["plan_steps"] or inst.n_steps
+    ilqr = make_ilqr(inst, backend, settings, o)
     X_ref, U_ref = inst.ref_window(0, N + 1)
     try:
-        return ilqr.solve(inst.x0, X_ref, U_ref[:N], iterations=_iterations(options, 4),
-                          tol=float(options.get("tol", 1e-6)))
+        return ilqr.solve(inst.x0, X_ref, U_ref[:N], iterations=_iterations(o), tol=o["tol"])
     finally:
         ilqr.close()
+
+
+def plan_info(plan: ILQRSolution) -> dict[str, Any]:
+    """Step-0 ``info`` of an offline plan: its history, and the fallback when a solve failed
+    (the plan is then the last accepted nominal)."""
+    last = plan.results[-1] if plan.results else None
+    return {"ilqr": plan.summary(), "stop_reason": plan.stop_reason, "plan_time": plan.time,
+            "status": "" if last is None else str(last.status), "fallback": _fallback(plan)}
+
+
+def _fallback(sol: ILQRSolution) -> str:
+    """"nominal" when a solve failed (the last accepted nominal is applied instead), else ""."""
+    return "nominal" if sol.stop_reason == "solve_failed" else ""
 
 
 # --------------------------------------------------------------------------------------
@@ -483,22 +504,21 @@ class ILQRController(Controller):
                    "tracked with its time-varying gains")
     uses_backend = True
     default_backend = "riccati"
-    uses_horizon = False  # plans over the whole scenario: no prediction horizon
+    uses_horizon = False  # plans over the whole scenario (or plan_steps): no prediction horizon
+    options_schema = ILQR_SCHEMA
 
     def setup(self) -> None:
-        _options(self.options)
         _check_backend(self.backend)
         self.plan = plan_scenario(self.inst, self.backend, self.settings, **self.options)
 
     def control(self, k: int, x: np.ndarray) -> ControlOutput:
+        """The plan's policy; a plan that ended at a failed solve is the fallback at every step."""
         p = self.plan
         i = min(k, len(p.U) - 1)
         u = p.U[i] + p.K[i] @ (x - p.X[i])
         if k == 0:
-            return ControlOutput(u=u, results=p.results,
-                                 info={"ilqr": p.summary(), "stop_reason": p.stop_reason,
-                                       "plan_time": p.time})
-        return ControlOutput(u=u)
+            return ControlOutput(u=u, results=p.results, info=plan_info(p))
+        return ControlOutput(u=u, info={"fallback": _fallback(p)})
 
 
 class ILQRRHController(Controller):
@@ -506,18 +526,20 @@ class ILQRRHController(Controller):
     description = "receding-horizon iterative LQR, warm-started from the shifted previous policy"
     uses_backend = True
     default_backend = "riccati"
+    options_schema = ILQR_RH_SCHEMA
 
     def setup(self) -> None:
-        _options(self.options)
         _check_backend(self.backend)
         o = self.options
-        self.N = int(o.get("horizon") or self.inst.scenario.horizon)
-        self.iterations = _iterations(o, 2)
-        self.tol = float(o.get("tol", 1e-6))
+        self.N = self.horizon
+        self.iterations = _iterations(o)
+        self.tol = o["tol"]
         self.ilqr = make_ilqr(self.inst, self.backend, self.settings, o)
         self._prev: ILQRSolution | None = None
 
     def control(self, k: int, x: np.ndarray) -> ControlOutput:
+        """A few iterations from the shifted previous policy; the first input of the last
+        accepted nominal (after a failed solve: the fallback, ``info["fallback"]``)."""
         X_ref, U_ref = self.inst.ref_window(k, self.N + 1)
         U_ref = U_ref[: self.N]
         policy = None
@@ -534,9 +556,11 @@ class ILQRRHController(Controller):
                 raise
             sol = self.ilqr.solve(x, X_ref, U_ref, iterations=self.iterations, tol=self.tol)
         self._prev = sol
+        last = sol.results[-1] if sol.results else None
         return ControlOutput(u=sol.U[0].copy(), results=sol.results,
                              info={"cost": sol.cost, "stop_reason": sol.stop_reason,
-                                   "iterations": len(sol.history) - 1})
+                                   "iterations": len(sol.history) - 1, "fallback": _fallback(sol),
+                                   "status": "" if last is None else str(last.status)})
 
     def close(self) -> None:
         self.ilqr.close()

@@ -12,23 +12,28 @@ plan shifted by one step (dropped first stage, last input repeated, last state p
 by the model), primal and, where the layout allows it (sparse form, no move blocking),
 the equally shifted multipliers; the others are solved cold. Option ``warm_start``:
 "auto" (that), "shifted" (always pass the shifted plan), "previous" (the session's own
-previous solution, unshifted), "none".
+previous solution, unshifted), "none". In the sparse form without blocking the shift
+works on the solution vectors themselves (stage-major blocks), a few slices per step.
 
-A failed solve (status other than optimal/inaccurate, or no finite x) never ends the
-loop: the controller applies the previous plan's input for this step (the plan shifted by
-the steps since it was computed; its last input past its end), or the trim input if no
-plan exists yet, and records the failure. Per step ``ControlOutput.info`` holds: status,
-fallback ("", "plan" or "trim"), message, n_active (active constraints over the plan:
-input rows, state bounds), n_active_u0 (rotor rows of the applied input), max_slack (the
-largest soft-constraint slack of the plan, 0 without soft constraints), plan_violation
-(the largest excursion of the planned states beyond the state bounds: at most max_slack
-up to the solver's tolerance), form. The same
-dicts are kept in ``self.log`` (bench.sim does not store ``info``).
+A solve is applied only if the suite's verification accepts it (``self.accept(result)``:
+status optimal, finite x, residuals within the accuracy profile's tolerance; see
+``base.verified``). Anything else never ends the loop: the controller applies the
+previous plan's input for this step (the plan shifted by the steps since it was computed;
+its last input past its end), or the trim input if no plan exists yet, and records the
+failure. Per step ``ControlOutput.info`` holds: status (the solver's own), fallback ("",
+"plan" or "trim"), message (for a fallback: why, the solver's message or the residuals
+that failed verification), n_active (active constraints over the plan: input rows, state
+bounds), n_active_u0 (rotor rows of the applied input), max_slack (the largest
+soft-constraint slack of the plan, 0 without soft constraints), plan_violation (the
+largest excursion of the planned states beyond the state bounds: at most max_slack up to
+the solver's tolerance), form. The same dicts are kept in ``self.log`` (bench.sim does
+not store ``info``).
 
-Options: N (default: the scenario's horizon), Nc or blocks (move blocking), soft, rho,
-rho_quad, input_limits, state_bounds, form ("sparse"/"condensed", default: the
-backend's preference), warm_start, time_limit (s per solve), isolate (solve in a worker
-process: a hard time limit and crash isolation), model_substeps (ltv_mpc), active_tol.
+Options (``options_schema``): Nc or blocks (move blocking), soft, rho, rho_quad,
+input_limits, state_bounds, form ("sparse"/"condensed", default: the backend's
+preference), warm_start, time_limit (s per solve), isolate (solve in a worker process: a
+hard time limit and crash isolation), model_substeps (ltv_mpc), active_tol. The horizon
+is the controller's ``horizon`` (option N is its alias, consumed by the base class).
 """
 from __future__ import annotations
 
@@ -37,37 +42,65 @@ from typing import Any
 import numpy as np
 
 from problems.controllers.base import ControlOutput, Controller
-from problems.lq_tracking import DEFAULT_RHO, LQTracking
+from problems.controllers.options import Option
+from problems.lq_tracking import DEFAULT_RHO, DEFAULT_RHO_QUAD, FORMS, LQTracking
 from solvers.types import QPResult, Status
 
-_USABLE = (Status.OPTIMAL, Status.INACCURATE)
 _WARM = ("auto", "shifted", "previous", "none")
+
+
+def _blocks(value: Any) -> None:
+    if not all(isinstance(n, int) and not isinstance(n, bool) and n > 0 for n in value):
+        raise ValueError("block lengths must be positive integers summing to the horizon")
+
+
+def _weight(value: Any) -> None:
+    if isinstance(value, list) and not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                           for v in value):
+        raise ValueError("a list of weights must hold numbers (nx + nc of them)")
+
+
+LMPC_SCHEMA: dict[str, Option] = {
+    "Nc": Option(int, None, "control horizon: Nc - 1 free moves, the last held to the horizon's end",
+                 low=1),
+    "blocks": Option(list, None, "explicit move blocks (lengths summing to the horizon)", check=_blocks),
+    "soft": Option(bool, True, "soften the state bounds (exact penalty rho, plus rho_quad s^2/2)"),
+    "rho": Option((float, list), DEFAULT_RHO, "linear slack weight (scalar or nx + nc values)",
+                  low=0.0, low_open=True, check=_weight),
+    "rho_quad": Option((float, list), DEFAULT_RHO_QUAD, "quadratic slack weight", low=0.0,
+                       check=_weight),
+    "input_limits": Option(bool, True, "the rotor thrust limits as hard rows"),
+    "state_bounds": Option(bool, True, "the scenario's state bounds"),
+    "form": Option(str, None, "QP form handed to a QP backend (default: the backend's preference)",
+                   choices=FORMS),
+    "warm_start": Option(str, "auto", "what a warm-starting backend starts from", choices=_WARM),
+    "time_limit": Option(float, None, "seconds per solve (a verdict; hard with isolate)",
+                         low=0.0, low_open=True),
+    "isolate": Option(bool, False, "solve in a worker process (hard time limit, crash isolation)"),
+    "model_substeps": Option(int, 1, "RK4 substeps of the time-varying prediction model", low=1),
+    "active_tol": Option(float, 1e-4, "distance to a bound within which a constraint counts as active",
+                         low=0.0, low_open=True),
+}
 
 
 class LMPCController(Controller):
     name = "lmpc"
     description = "constrained linear MPC about the trim (rotor limits, soft state bounds), any QP backend"
     uses_backend = True
-    default_backend = "osqp"
+    # PIQP: OSQP at its own tolerances (the "default" profile) fails the suite's verification
+    # on this QP every step (t5.1-spiral, N = 50: dual residual 4.7, gap 1.4) and hits its
+    # iteration limit at "low" to "high" there; PIQP certifies every step at every profile
+    default_backend = "piqp"
     time_varying = False
+    options_schema = LMPC_SCHEMA
 
     def setup(self) -> None:
-        o = dict(self.options)
-        N = o.pop("N", o.pop("horizon", None))
-        self.warm_mode = o.pop("warm_start", "auto")
-        if self.warm_mode not in _WARM:
-            raise ValueError(f"warm_start: expected one of {_WARM}, got {self.warm_mode!r}")
+        o = {k: v for k, v in self.options.items() if v is not None}
+        self.warm_mode = o.pop("warm_start")
         form = o.pop("form", None)
         time_limit = o.pop("time_limit", None)
-        isolate = bool(o.pop("isolate", False))
-        known = {"Nc", "blocks", "soft", "rho", "rho_quad", "input_limits", "state_bounds",
-                 "model_substeps", "active_tol"}
-        unknown = set(o) - known
-        if unknown:
-            raise ValueError(f"controller {self.name!r}: unknown options {sorted(unknown)}; "
-                             f"known: N, form, warm_start, time_limit, isolate, {', '.join(sorted(known))}")
-        o.setdefault("rho", DEFAULT_RHO)
-        self.ocp = LQTracking(self.inst, N, time_varying=self.time_varying, **o)
+        isolate = o.pop("isolate")
+        self.ocp = LQTracking(self.inst, self.horizon, time_varying=self.time_varying, **o)
         self.N = self.ocp.N
 
         from solvers import open_session  # the solver layer's session API
@@ -75,8 +108,8 @@ class LMPCController(Controller):
         self.session = open_session(self.backend, self.settings, time_limit=time_limit, isolate=isolate)
         self.accepts = getattr(self.session, "accepts", "qp")
         self.form = "sparse" if self.accepts == "lq" else (form or getattr(self.session, "lq_form", "sparse"))
-        self.ocp.qp(self.form)  # compile now: part of the timed setup
-        self._shift_duals = self.form == "sparse" and self.ocp.lq.blocks is None
+        qp = self.ocp.qp(self.form)  # compile now: part of the timed setup
+        self._layout = _StageLayout.of(qp) if self.form == "sparse" else None
         self._plan: tuple[np.ndarray, np.ndarray] | None = None  # absolute (X, U)
         self._plan_k = -1
         self._last_ok: QPResult | None = None
@@ -94,47 +127,27 @@ class LMPCController(Controller):
             return None if mode == "auto" else False
         if mode == "auto" and not getattr(self.session, "warm_starts", False):
             return False
-        X, U = self._plan
+        lay, last = self._layout, self._last_ok
+        if lay is None:  # condensed form or move blocking: shift the trajectories
+            X, U = self._plan
+            for j in range(self._plan_k, k):
+                X, U = self.ocp.shift(X, U, j)
+            return self.ocp.pack(X, U, self.form)
+        z = last.x
         for j in range(self._plan_k, k):
-            X, U = self.ocp.shift(X, U, j)
-        z = self.ocp.pack(X, U, self.form)
-        if not self._shift_duals or self._last_ok is None or k - self._plan_k != 1:
+            z = lay.shift_primal(z, *self._last_stage_model(j + 1))
+        if k - self._plan_k != 1:
             return z
-        return self._shifted_result(z, self._last_ok)
-
-    def _shifted_result(self, z: np.ndarray, last: QPResult) -> QPResult:
-        """The previous solution with primal and multipliers moved one stage earlier
-        (sparse form without blocking: every block of z, y, z_box and the rows of G is
-        stage-major with the same count per stage)."""
-        qp = self.ocp.qp(self.form)
-        N = self.N
-
-        def shift(v: np.ndarray | None, blocks: list[int]) -> np.ndarray | None:
-            if v is None or v.shape != (sum(blocks),):
-                return None
-            out, p = np.empty_like(v), 0
-            for n in blocks:
-                seg = v[p:p + n].reshape(N, -1)
-                out[p:p + n] = np.vstack([seg[1:], seg[-1:]]).ravel()
-                p += n
-            return out
-
-        nz = N * (self.ocp.nx + self.ocp.nu)
-        vblocks = [nz] + ([qp.n_slack] if qp.n_slack else [])
-        gblocks = []
-        if qp.G is not None:
-            ocp = self.ocp
-            gblocks = [N * ocp.lq.nc]  # C/D rows, then the soft upper rows, then the lower
-            if ocp.soft:
-                gblocks += [N * int(np.sum(ocp.bounded & np.isfinite(ocp.x_hi))),
-                            N * int(np.sum(ocp.bounded & np.isfinite(ocp.x_lo)))]
-            gblocks = [b for b in gblocks if b]
-            if sum(gblocks) != qp.n_ineq:  # an unexpected layout: primal only
-                return QPResult(backend=last.backend, status=Status.OPTIMAL, found=True, x=z)
         return QPResult(backend=last.backend, status=Status.OPTIMAL, found=True, x=z,
-                        y=shift(last.y, [N * self.ocp.nx]),
-                        z=shift(last.z, gblocks) if gblocks else last.z,
-                        z_box=shift(last.z_box, vblocks))
+                        y=lay.shift(last.y, lay.y_blocks), z=lay.shift(last.z, lay.g_blocks),
+                        z_box=lay.shift(last.z_box, lay.v_blocks))
+
+    def _last_stage_model(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(A, B, c) of the last stage of step k's window (deviation coordinates)."""
+        if not self.time_varying:
+            return self.ocp.A, self.ocp.B, None
+        A, B, c = self.ocp.linearization(k)
+        return A[-1], B[-1], c[-1]
 
     # ---------------------------------------------------------------- one step
     def control(self, k: int, x: np.ndarray) -> ControlOutput:
@@ -150,23 +163,21 @@ class LMPCController(Controller):
         res = self.session.solve(problem, warm_start=warm)
         info: dict[str, Any] = {"status": str(res.status), "fallback": "", "message": "",
                                 "form": self.form, "k": k}
-        z = res.x
-        ok = (res.status in _USABLE and z is not None and z.shape == (ocp.qp(self.form).n_vars,)
-              and bool(np.all(np.isfinite(z))))
+        ok = self.accept(res)
         if ok:
-            X, U = ocp.unpack(z, self.form, x=x)
+            X, U = ocp.unpack(res.x, self.form, x=x)
             ok = bool(np.all(np.isfinite(U)))
         if ok:
             self._plan, self._plan_k, self._last_ok = (X, U), k, res
             act = ocp.active_constraints(X, U)
             info.update(n_active=act["total"], n_active_input=act["input"],
                         n_active_state=act["state"], n_active_u0=act["u0"],
-                        max_slack=float(max(0.0, ocp.slacks(z, self.form).max(initial=0.0))),
+                        max_slack=float(max(0.0, ocp.slacks(res.x, self.form).max(initial=0.0))),
                         plan_violation=ocp.state_violation(X))
             u = U[0].copy()
         else:
             self.n_failures += 1
-            info["message"] = f"{res.status}: {res.message}"[:300]
+            info["message"] = _why(res)[:300]
             if self._plan is not None:
                 j = min(k - self._plan_k, self.N - 1)
                 u = self._plan[1][j].copy()
@@ -184,6 +195,64 @@ class LMPCController(Controller):
         if session is not None:
             session.close()
             self.session = None
+
+
+def _why(res: QPResult) -> str:
+    """Why a solve was not applied: the solver's word, or the residuals that failed."""
+    if res.status is not Status.OPTIMAL or res.x is None:
+        return f"{res.status}: {res.message}"
+    return (f"not verified at profile {res.settings!r}: primal residual {res.primal_residual:.2e}, "
+            f"dual residual {res.dual_residual:.2e}, duality gap {res.duality_gap:.2e}, "
+            f"cost error {res.cost_error:.2e} ({res.message})")
+
+
+class _StageLayout:
+    """The sparse form's vectors as stage-major blocks, so that a solution can be moved one
+    stage earlier by slicing: z = [(u_k, x_k+1) for k < N, state slacks (N per component),
+    C/D-row slacks (N per row)], y one block of nx per stage, G rows in blocks of N rows
+    (C/D rows, then the soft upper rows, then the soft lower rows). ``of`` returns None when
+    a block's length is not a multiple of N (move blocking, stage-dependent bounds)."""
+
+    def __init__(self, N: int, nx: int, nu: int, v_blocks: list[int], g_blocks: list[int]):
+        self.N, self.nx, self.nu = N, nx, nu
+        self.v_blocks, self.g_blocks, self.y_blocks = v_blocks, g_blocks, [N * nx]
+
+    @classmethod
+    def of(cls, qp: Any) -> "_StageLayout | None":
+        lq = qp.lq
+        N, nx, nu = lq.N, lq.nx, lq.nu
+        if lq.blocks is not None:
+            return None
+        soft = qp._soft
+        v_blocks = [N * (nx + nu), soft.nsx, soft.ns - soft.nsx]
+        g = qp.g_blocks
+        blocks = [b for b in v_blocks + g if b]
+        if any(b % N for b in blocks):
+            return None
+        return cls(N, nx, nu, [b for b in v_blocks if b], [b for b in g if b])
+
+    def shift(self, v: np.ndarray | None, blocks: list[int]) -> np.ndarray | None:
+        """v with every block moved one stage earlier, its last stage repeated."""
+        if v is None or v.shape != (sum(blocks),):
+            return None
+        out, p, N = np.empty_like(v), 0, self.N
+        for n in blocks:
+            seg = v[p:p + n].reshape(N, -1)
+            dst = out[p:p + n].reshape(N, -1)
+            dst[:-1] = seg[1:]
+            dst[-1] = seg[-1]
+            p += n
+        return out
+
+    def shift_primal(self, z: np.ndarray, A: np.ndarray, B: np.ndarray, c: np.ndarray | None
+                     ) -> np.ndarray:
+        """The plan one stage later: last input repeated, last state propagated by (A, B, c)."""
+        out = self.shift(z, self.v_blocks)
+        nx, nu = self.nx, self.nu
+        stages = out[: self.N * (nx + nu)].reshape(self.N, nx + nu)
+        x_last = A @ stages[-2, nu:] + B @ stages[-1, :nu]
+        stages[-1, nu:] = x_last if c is None else x_last + c
+        return out
 
 
 class LTVMPCController(LMPCController):

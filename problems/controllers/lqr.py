@@ -16,6 +16,7 @@ from solvers.lq import dlqr
 class LQRController(Controller):
     name = "lqr"
     description = "infinite-horizon discrete LQR about the trim (DARE), full-state reference tracking"
+    options_schema: dict = {}  # the scenario's Q and R are its design: no options
 
     def setup(self) -> None:
         inst = self.inst

@@ -35,7 +35,8 @@ class Option:
     scenario's horizon). ``choices`` limits a value to a set; ``low``/``high`` bound a
     number (inclusive, or exclusive with ``low_open``); ``check`` is a callable that
     raises ValueError with a message for what the others cannot express. ``nullable``
-    lets None through explicitly.
+    lets None through explicitly; ``accepts`` describes the accepted values where type and
+    range cannot (a ``check``'s rule).
     """
 
     type: type | tuple[type, ...]
@@ -47,9 +48,12 @@ class Option:
     low_open: bool = False
     nullable: bool = True
     check: Callable[[Any], Any] | None = None
+    accepts: str = ""  # what is accepted, where type and range cannot say it (e.g. with ``check``)
 
     def accepted(self) -> str:
         """Human description of the accepted values (for error messages and `cablebench list`)."""
+        if self.accepts:
+            return self.accepts
         if self.choices is not None:
             return "one of " + ", ".join(repr(c) for c in self.choices)
         types = self.type if isinstance(self.type, tuple) else (self.type,)
@@ -142,13 +146,14 @@ def validate_options(controller: str, schema: Mapping[str, Option], given: Mappi
     both is an error.
     """
     aliases = dict(aliases or {})
+    unknown = [key for key in given if aliases.get(key, key) not in schema]
+    if unknown:
+        known = ", ".join(schema) or "none"
+        raise OptionError(f"controller {controller!r}: unknown options {unknown}; "
+                          f"its options are: {known}")
     out: dict[str, Any] = {}
     for key, value in given.items():
         name = aliases.get(key, key)
-        if name not in schema:
-            known = ", ".join(sorted(schema)) or "none"
-            raise OptionError(f"controller {controller!r}: unknown option {key!r}; "
-                              f"its options are: {known}")
         if name in out:
             raise OptionError(f"controller {controller!r}: option {name!r} is given twice "
                               f"(once as {key!r}); give it once")

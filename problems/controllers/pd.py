@@ -14,24 +14,35 @@ Inner loop, attitude -> torques: M = I (kp_att (eta_d - eta) - kd_att etadot) pe
 Tuning (documented choice): the outer loop at wn = 1 rad/s, zeta = 1, a third of the
 cable pendulum's sqrt(g/L) = 3.1 rad/s so it does not excite the swing; the inner loop at
 wn = 10 rad/s, zeta = 0.8, ten times faster than the outer loop. Swing is not fed back:
-that is what separates this baseline from the model-based controllers.
+that is what separates this baseline from the model-based controllers. Options
+(``PD_SCHEMA``): ``wn``, ``zeta`` (outer loop), ``wn_att``, ``zeta_att`` (inner loop).
 """
 from __future__ import annotations
 
 import numpy as np
 
 from problems.controllers.base import ControlOutput, Controller
+from problems.controllers.options import Option
 from problems.models import rotation
+
+PD_SCHEMA = {
+    "wn": Option(float, 1.0, "outer (position) loop natural frequency, rad/s", low=0.0, low_open=True,
+                 nullable=False),
+    "zeta": Option(float, 1.0, "outer loop damping ratio", low=0.0, nullable=False),
+    "wn_att": Option(float, 10.0, "inner (attitude) loop natural frequency, rad/s", low=0.0, low_open=True,
+                     nullable=False),
+    "zeta_att": Option(float, 0.8, "inner loop damping ratio", low=0.0, nullable=False),
+}
 
 
 class PDController(Controller):
     name = "pd"
     description = "cascaded PD: payload position -> thrust and attitude, attitude -> torques"
+    options_schema = PD_SCHEMA
 
     def setup(self) -> None:
         o = self.options
-        wn, zeta = o.get("wn", 1.0), o.get("zeta", 1.0)
-        wa, za = o.get("wn_att", 10.0), o.get("zeta_att", 0.8)
+        wn, zeta, wa, za = o["wn"], o["zeta"], o["wn_att"], o["zeta_att"]
         self.kp, self.kd = wn**2, 2 * zeta * wn
         self.kp_att, self.kd_att = wa**2, 2 * za * wa
         s = self.system

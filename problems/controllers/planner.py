@@ -6,18 +6,16 @@ replaced (``set_plan``) by the offline ILQR plan of the scenario
 (:func:`problems.controllers.ilqr.plan_scenario`, same options and backend as ``ilqr``):
 the PD tracks the planned quad positions and velocities, with the planned thrust vectors
 as feed-forward. Planning time is ``setup_time``; the planning solves are reported at
-step 0 as for ``ilqr``. PD options (``wn``, ``zeta``, ``wn_att``, ``zeta_att``) pass on
-to the PD; the rest are ILQR options.
+step 0 as for ``ilqr``. Options: the PD's (``PD_SCHEMA``: ``wn``, ``zeta``, ``wn_att``,
+``zeta_att``) and the offline ILQR's (``ILQR_SCHEMA``, ``plan_steps`` for a shorter plan).
 """
 from __future__ import annotations
 
 import numpy as np
 
 from problems.controllers.base import ControlOutput
-from problems.controllers.ilqr import ILQR_OPTIONS, _check_backend, plan_scenario
-from problems.controllers.pd import PDController
-
-PD_OPTIONS = ("wn", "zeta", "wn_att", "zeta_att")
+from problems.controllers.ilqr import ILQR_SCHEMA, _check_backend, _fallback, plan_info, plan_scenario
+from problems.controllers.pd import PD_SCHEMA, PDController
 
 
 class PDPlannerController(PDController):
@@ -26,24 +24,23 @@ class PDPlannerController(PDController):
     uses_backend = True
     default_backend = "riccati"
     uses_horizon = False  # tracks an ILQR plan over the whole scenario: no prediction horizon
+    options_schema = {**PD_SCHEMA, **ILQR_SCHEMA}
 
     def setup(self) -> None:
-        unknown = set(self.options) - set(PD_OPTIONS) - set(ILQR_OPTIONS)
-        if unknown:
-            raise ValueError(f"unknown pd_planner option(s) {sorted(unknown)}; "
-                             f"choose from {sorted(PD_OPTIONS + ILQR_OPTIONS)}")
         _check_backend(self.backend)
         super().setup()
-        ilqr_opts = {k: v for k, v in self.options.items() if k in ILQR_OPTIONS}
+        ilqr_opts = {k: v for k, v in self.options.items() if k in ILQR_SCHEMA}
         self.plan = plan_scenario(self.inst, self.backend, self.settings, **ilqr_opts)
         X, U = self.plan.X, self.plan.U
         # the PD wants one input per state sample: hold the last planned input at x_N
         self.set_plan((X, np.concatenate([U, U[-1:]])))
 
     def control(self, k: int, x: np.ndarray) -> ControlOutput:
+        """The PD on the plan; a plan that ended at a failed solve is the fallback at every step."""
         out = super().control(k, x)
         if k == 0:
-            p = self.plan
-            out.results = p.results
-            out.info = {"ilqr": p.summary(), "stop_reason": p.stop_reason, "plan_time": p.time}
+            out.results = self.plan.results
+            out.info = plan_info(self.plan)
+        else:
+            out.info = {"fallback": _fallback(self.plan)}
         return out

@@ -126,7 +126,8 @@ class ScenarioInstance:
         self.cable_angles = (None if scenario.cable_angles_deg is None
                              else np.radians(np.asarray(scenario.cable_angles_deg, float)))
         self.trim: Trim = s.trim(self.cable_angles)
-        # sample the reference one horizon past the end so receding-horizon windows exist
+        # sampled over the duration only: receding-horizon windows past the end hold the last
+        # sample (ref_window), so no horizon, however long, needs more reference than this
         self.reference = make_reference(scenario.reference, dt=scenario.dt, duration=scenario.duration,
                                         **scenario.reference_params)
         self.Q = _diag(scenario.Q, s.nx, "Q")

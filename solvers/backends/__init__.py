@@ -403,19 +403,19 @@ class Session:
         with a copy, O(nnz) per solve, and replaced by a fresh copy, so every identity
         cache downstream sees the change. Matrices are validated only when they changed.
         """
-        handed, changed = {}, False
+        handed, changed = {}, set()
         for role in MATRICES:
             M = getattr(problem, role)
             seen = self._seen.get(role)
             if seen is not None and seen[0] is M and _same_values(M, seen[1]):
                 handed[role] = seen[2]
                 continue
-            changed = True
+            changed.add(role)
             copy_ = M if seen is None or seen[0] is not M else _copy(M)
             self._seen[role] = (M, _copy(M), copy_)
             handed[role] = copy_
-        if changed:
-            check_matrices(problem)
+        if changed:  # convexity (the costly check) only when P itself changed
+            check_matrices(problem, convexity="P" in changed)
         check_vectors(problem)
         if all(handed[r] is getattr(problem, r) for r in MATRICES):
             return problem

@@ -107,11 +107,15 @@ class ProxqpBackend(NativeBackend):
 
 
 def _c_matrix(G, box: bool, n: int, dense: bool):
-    """C = [G; I] (identity rows only with a box), in the variant's matrix type; None if empty."""
+    """C = [G; I] (identity rows only with a box), in the variant's matrix type; None if empty.
+
+    The dense variant stacks with numpy: scipy's ``vstack`` of a lone dense G (no box rows
+    beside it) fails ("blocks must be 2-D")."""
     if G is None and not box:
         return None
-    C = stack([G, *identity_rows(box, n)], n)
-    return C.toarray() if dense else C
+    if dense:
+        return np.vstack([as_dense(G) if G is not None else np.zeros((0, n))] + ([np.eye(n)] if box else []))
+    return stack([G, *identity_rows(box, n)], n)
 
 
 def _duals(problem: qpsolvers.Problem, warm: WarmStart) -> tuple[np.ndarray | None, ...]:

@@ -42,3 +42,16 @@ def test_list_report_and_errors(tmp_path, capsys):
                  str(tmp_path / "r"), "--quiet", "--report"]) == 0
     assert (tmp_path / "r" / "report" / "report.md").is_file()
     assert main(["report", str(tmp_path / "r")]) == 0
+
+
+def test_list_controllers_shows_each_declared_option(capsys):
+    from problems.controllers import CONTROLLERS
+    from problems.controllers.options import describe_options
+
+    assert main(["list", "controllers"]) == 0
+    out = capsys.readouterr().out
+    for name, cls in CONTROLLERS.items():
+        assert f"  {name} " in out
+        for key, text in describe_options(cls.options_schema or {}):
+            assert f"{key}=" in out and text in out, (name, key)
+    assert "a number > 0; default 1.0" in out  # pd's wn, as its schema states it

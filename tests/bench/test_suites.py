@@ -92,13 +92,104 @@ def test_a_spec_time_limit_ends_the_run_as_a_timeout():
 def test_offline_planners_record_no_horizon_receding_horizon_ones_do():
     assert not S.uses_horizon(S.controllers()["ilqr"]) and not S.uses_horizon(S.controllers()["pd_planner"])
     assert S.uses_horizon(S.controllers()["ilqr_rh"])
-    rows = {c: execute_run(RunSpec("t4.3-eight", c, horizon=6, duration=0.1), keep_trace=False)["row"]
-            for c in ("ilqr", "ilqr_rh")}
+    rows = {c: execute_run(RunSpec("t4.3-eight", c, horizon=h, duration=0.1), keep_trace=False)["row"]
+            for c, h in (("ilqr", None), ("ilqr_rh", 6))}
     assert rows["ilqr"]["status"] == rows["ilqr_rh"]["status"] == "completed"
     assert rows["ilqr"]["horizon"] is None and rows["ilqr_rh"]["horizon"] == 6
-    # the suites pass no horizon to them either, so the two spellings are one run
-    specs = S.build_specs(scenario="t4.3-eight", controller="ilqr", horizon="10,20")
-    assert len(specs) == 1 and specs[0].horizon is None
+    # a horizon for a controller without one is refused, by the API and by the controller
+    with pytest.raises(S.SpecError, match="no prediction horizon") as exc:
+        S.build_specs(scenario="t4.3-eight", controller="ilqr", horizon="10,20")
+    assert exc.value.field == "horizon" and exc.value.for_cli().startswith("--horizon 10:")
+    bad = RunSpec("t4.3-eight", "ilqr", horizon=6, duration=0.1)
+    with pytest.raises(S.SpecError, match="no prediction horizon"):
+        S.validate_spec(bad)
+    row = execute_run(bad, keep_trace=False)["row"]
+    assert row["status"] == "error" and "no prediction horizon" in row["message"]
+    # in a grid the horizons go to the controllers that have one
+    specs = S.build_specs(scenario="t4.3-eight", controller="ilqr,ilqr_rh", horizon="10,20")
+    assert sorted((s.controller, s.horizon) for s in specs) == [("ilqr", None), ("ilqr_rh", 10), ("ilqr_rh", 20)]
+
+
+def test_a_horizon_longer_than_the_scenarios_runs_to_the_end():
+    """The spec's horizon reaches the controller (not the scenario): a receding-horizon
+    controller predicting 3 x the scenario's horizon past a 0.1 s reference runs on the held
+    last sample, and the row records the horizon it used."""
+    sc = S.scenarios()["t4.3-eight"]
+    h = 3 * sc.horizon
+    row = execute_run(RunSpec("t4.3-eight", "ilqr_rh", horizon=h, duration=0.1, options=(("iterations", 1),)),
+                      keep_trace=False)["row"]
+    assert row["status"] == "completed" and row["n_steps"] == 5 and row["horizon"] == h
+    assert S.scenarios()["t4.3-eight"].horizon == sc.horizon  # the registry's scenario is untouched
+
+
+def test_the_runner_passes_the_horizon_to_the_controller_not_the_scenario(monkeypatch):
+    """A probe controller sees the registry's scenario (its horizon unchanged) and the
+    spec's horizon as its constructor argument; the row stores the horizon it used."""
+    from problems.controllers import CONTROLLERS, ControlOutput, Controller
+
+    seen = []
+
+    class Probe(Controller):
+        name, description, uses_horizon, options_schema = "probe", "records what it is given", True, {}
+
+        def setup(self):
+            seen.append((self.inst.scenario.horizon, self.horizon))
+
+        def control(self, k, x):
+            return ControlOutput(u=np.asarray(self.inst.trim.u, float))
+
+    monkeypatch.setitem(CONTROLLERS, "probe", Probe)
+    sc = S.scenarios()["t4.2-three-doors"]
+    for h, used in ((None, sc.horizon), (7, 7), (3 * sc.horizon, 3 * sc.horizon)):
+        row = execute_run(RunSpec(sc.name, "probe", horizon=h, n_steps=2), keep_trace=False)["row"]
+        assert row["status"] == "completed" and row["horizon"] == used, row.get("message")
+        assert seen.pop() == (sc.horizon, used)
+
+
+@pytest.mark.parametrize("kwargs, field, text", [
+    (dict(scenario="nope", controller="lqr"), "scenario", "unknown scenario"),
+    (dict(scenario="t4.2-three-doors", controller="nope"), "controller", "unknown controller"),
+    (dict(scenario="t4.2-three-doors", controller="game"), "controller", "2-quad"),
+    (dict(scenario="t4.3-eight", controller="lmpc", backend="nope"), "backend", "not a backend"),
+    (dict(scenario="t4.3-eight", controller="lmpc", backend="casadi/ipopt"), "backend", "not a backend"),
+    (dict(scenario="t4.2-three-doors", controller="pd", backend="osqp"), "backend", "no optimisation problem"),
+    (dict(scenario="t4.2-three-doors", controller="pd", settings="high"), "settings", "no optimisation problem"),
+    (dict(scenario="t4.3-eight", controller="lmpc", settings="nope"), "settings", "unknown accuracy profile"),
+    (dict(scenario="t4.3-eight", controller="lmpc", horizon=0), "horizon", ">= 1"),
+    (dict(scenario="t4.3-eight", controller="lmpc", horizon="2.5"), "horizon", "not an integer"),
+    (dict(scenario="t4.2-three-doors", controller="lqr", n_steps=0), "n_steps", ">= 1"),
+    (dict(scenario="t4.2-three-doors", controller="lqr", duration=-1.0), "duration", "> 0"),
+    (dict(scenario="t4.2-three-doors", controller="lqr", duration=0.001), "duration", "one control step"),
+    (dict(scenario="t4.2-three-doors", controller="lqr", seeds="0,-1"), "seeds", ">= 0"),
+    (dict(scenario="t4.2-three-doors", controller="lqr", repeats=0), "repeats", ">= 1"),
+    (dict(scenario="t4.2-three-doors", controller="lqr", substeps=0), "substeps", ">= 1"),
+    (dict(scenario="t4.2-three-doors", controller="pd", options={"wn": -1}), "options", "wn=-1"),
+    (dict(scenario="t4.2-three-doors", controller="pd", options={"nope": 1}), "options", "no selected controller"),
+    (dict(scenario="t4.3-eight", controller="ilqr_rh", options={"horizon": 5}), "options", "not a controller option"),
+    (dict(scenario="t4.3-eight", controller="ilqr_rh", horizon=5, options={"N": 7}), "options", "given twice"),
+    (dict(scenario="t4.3-eight", controller="ilqr_rh", options={"N": 0}), "options", ">= 1"),
+    (dict(scenario="t6.1-star", controller="game", options={"Q2": [1, 2]}), "options", "26"),
+    (dict(suite_name="baseline", scenario="t6.1-star"), "scenario", "not in suite"),
+])
+def test_build_specs_refuses_a_bad_selection(kwargs, field, text):
+    with pytest.raises(S.SpecError) as exc:
+        S.build_specs(kwargs.pop("suite_name", None), **kwargs)
+    assert exc.value.field == field and text in str(exc.value), str(exc.value)
+
+
+def test_grids_leave_out_what_does_not_apply_and_options_go_where_declared():
+    specs = S.build_specs(scenario="t4.2-three-doors,t6.1-star", controller="game,pd", backend="riccati",
+                          options={"wn": 2.0, "follower": "team"})
+    got = sorted((s.scenario, s.controller, s.backend, s.options) for s in specs)
+    assert got == [("t4.2-three-doors", "pd", None, (("wn", 2.0),)),
+                   ("t6.1-star", "game", "riccati", (("follower", "team"),)),
+                   ("t6.1-star", "pd", None, (("wn", 2.0),))]
+    # option N is the horizon's other name: one run, one run_id
+    assert S.build_specs(scenario="t4.3-eight", controller="ilqr_rh,pd", options={"N": 7}) == \
+        S.build_specs(scenario="t4.3-eight", controller="ilqr_rh,pd", horizon=7)
+    # every spec of every named suite passes the same validation
+    for name in S.SUITES:
+        S.validate_specs(S.suite(name))
 
 
 def test_mpc_suite_is_the_chapter_5_study():

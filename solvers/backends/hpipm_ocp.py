@@ -1,0 +1,279 @@
+"""``hpipm``: HPIPM on the stage structure of an LQ problem (Riccati recursion inside its IPM),
+through CasADi's conic plugin given the OCP structure: N, and nx, nu, ng per stage.
+
+The backend takes the LQ problem itself (an ``LQData``; sessions pass ``ParametricQP.lq``)
+and builds, once per structure, the sparse QP of ``solvers.lq`` rearranged into the order
+CasADi's hpipm interface requires (``casadi.doc_conic('hpipm')``): variables
+``[x_0, u_0, x_1, u_1, ..., x_N]`` with ``x_0`` eliminated (nx_0 = 0, as in the sparse
+form), constraint rows ``[gap_0, lincon_0, gap_1, lincon_1, ...]`` with the gap rows
+``A_k x_k + B_k u_k - x_{k+1} = -c_k``. Two rearrangements make the suite's LQ problem fit
+the interface, which has no controls at the terminal stage and does not expose HPIPM's
+own slack variables:
+
+- the slacks of the softened state bounds of ``x_{k+1}`` become controls of stage k
+  (beside ``u_k``), those of softened C/D rows controls of their own stage;
+- a softened state-bound row on ``x_{k+1}`` is written on stage k by substituting the
+  dynamics, ``G_s <- G_s - E A_dyn`` and ``h <- h - E b`` (E picks the row's state
+  component), which changes neither the feasible set nor the solution; its multiplier is
+  the same, and the dynamics multipliers of the sparse form are recovered as
+  ``y = y_tilde - E' z``.
+
+The answer is returned in the sparse form's variables and multipliers (qpsolvers'
+conventions), so a session judges it with the same residuals as every QP backend, on the
+sparse QP it compiles after the clock has stopped. Move blocking is not supported (it
+couples stages). :func:`structure` is the N/nx/nu/ng option set for other callers of the
+plugin (e.g. SQP subproblems).
+
+Speed: CasADi's wheels ship HPIPM on BLASFEO's generic target (reference C kernels, 4x4;
+measured here about 4x slower per IPM iteration than the AVX2 build of the same HPIPM in
+acados' wheel), and the plugin allocates its workspace and boxes every variable (infinite
+bounds become +-1e8) on every call.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+
+from ..types import Profile, Status
+from . import Backend, RawSolution, WarmStart, _lq_module, classify
+from .casadi_backend import _dm
+
+# LQData fields whose values (not only shapes) the compiled form holds; the rest are the
+# parameters x0, q, r, c that change every solve.
+_MATRICES = ("A", "B", "Q", "R", "C", "D")
+_STRUCTURE = ("N", "u_lb", "u_ub", "x_lb", "x_ub", "d", "soft_x", "soft_cd", "rho", "rho_quad",
+              "blocks")
+
+
+@dataclass
+class OcpForm:
+    """The sparse QP of an LQ problem in CasADi's hpipm order (see the module docstring).
+
+    ``perm``: sparse-form variable of each structured variable (w = z[perm]); ``rows``:
+    for each structured constraint row, its sparse-form row in [dynamics; G]; ``n_eq``
+    the number of dynamics rows; ``E`` (rows of G x dynamics rows) the substitution;
+    ``H``, ``A`` the structured matrices (scipy CSC) and ``dims`` the plugin's structure.
+    """
+
+    qp: Any
+    perm: np.ndarray
+    rows: np.ndarray
+    n_eq: int
+    E: sp.csr_matrix | None
+    H: sp.csc_matrix
+    A: sp.csc_matrix
+    dims: dict
+
+    @classmethod
+    def of(cls, qp: Any) -> "OcpForm":
+        lq = qp.lq
+        if lq.blocks is not None:
+            raise ValueError("hpipm: move blocking couples stages; use a QP backend for it")
+        N, nx = lq.N, lq.nx
+        soft = qp._soft
+        slack = qp.slack_index
+        # ---- variables, stage by stage: x_k, then [u_k, slacks of x_{k+1}, slacks of C/D rows at k]
+        cols, nxs, nus = [], [0], []
+        for k in range(N):
+            if k:
+                cols.append(qp.x_index[k - 1])
+                nxs.append(nx)
+            u = [qp.u_index[k], slack[: soft.nsx][soft.x_k == k], slack[soft.nsx:][soft.cd_k == k]]
+            cols += u
+            nus.append(sum(len(c) for c in u))
+        cols.append(qp.x_index[N - 1])
+        nxs.append(nx)
+        nus.append(0)  # no controls at the terminal stage
+        perm = np.concatenate(cols).astype(np.int64)
+        # ---- rows: stage of every G row (C/D rows: their stage; soft state rows on x_{k+1}: k)
+        n_eq, n_g = qp.n_eq, qp.n_ineq
+        g_stage, g_state = qp.g_stage, qp.g_state_row
+        E = None
+        G = qp.G
+        if n_g and g_state.any():
+            # E[r, dynamics row of x_{k+1,i}] = G[r, x_{k+1,i}] for the soft state rows
+            Gs = sp.csr_matrix(G).multiply(g_state[:, None]).tocsc()
+            E = sp.csr_matrix(Gs[:, qp.x_index.ravel()])
+            E.eliminate_zeros()
+        rows, ngs = [], []
+        for k in range(N):
+            rows.append(np.arange(k * nx, (k + 1) * nx))
+            lin = np.flatnonzero(g_stage == k) if n_g else np.zeros(0, dtype=np.int64)
+            rows.append(n_eq + lin)
+            ngs.append(lin.size)
+        ngs.append(0)
+        rows = np.concatenate(rows).astype(np.int64)
+        form = cls(qp, perm, rows, n_eq, E, None, None,  # type: ignore[arg-type]
+                   {"N": N, "nx": nxs, "nu": nus, "ng": ngs})
+        form.refresh()
+        return form
+
+    def refresh(self) -> None:
+        """(Re)build H and A from the compiled QP's current matrix values."""
+        qp = self.qp
+        p = self.perm
+        self.H = sp.csc_matrix(qp.P)[p][:, p].tocsc()
+        blocks = [-qp.A]  # gap rows: A_k x_k + B_k u_k - x_{k+1} = -c_k
+        if qp.G is not None:
+            G = sp.csr_matrix(qp.G)
+            if self.E is not None:
+                G = G - self.E @ sp.csr_matrix(qp.A)
+            blocks.append(G)
+        M = sp.vstack(blocks, format="csr")[self.rows][:, p].tocsc()
+        M.eliminate_zeros()  # the substituted x_{k+1} entries cancel exactly
+        M.sort_indices()
+        self.A = M
+
+    def vectors(self, prob: Any) -> dict[str, np.ndarray]:
+        """g, lbx, ubx, lba, uba of the conic call for the sparse QP ``prob``."""
+        p, n = self.perm, prob.q.shape[0]
+        lb = prob.lb if prob.lb is not None else np.full(n, -np.inf)
+        ub = prob.ub if prob.ub is not None else np.full(n, np.inf)
+        lo = [-prob.b]
+        hi = [-prob.b]
+        if prob.G is not None:
+            h = prob.h if self.E is None else prob.h - self.E @ prob.b
+            lo.append(np.full(h.shape, -np.inf))
+            hi.append(h)
+        lo, hi = np.concatenate(lo)[self.rows], np.concatenate(hi)[self.rows]
+        return dict(g=prob.q[p], lbx=lb[p], ubx=ub[p], lba=lo, uba=hi)
+
+    def unpack(self, w: np.ndarray, lam_a: np.ndarray, lam_x: np.ndarray, prob: Any
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """(x, y, z, z_box) of the sparse QP from the structured primal and multipliers."""
+        n = w.shape[0]
+        x = np.empty(n)
+        x[self.perm] = w
+        lam = np.empty(lam_a.shape[0])
+        lam[self.rows] = lam_a
+        y = -lam[: self.n_eq]
+        z = None
+        if prob.G is not None:
+            z = lam[self.n_eq:]
+            if self.E is not None:
+                y = y - self.E.T @ z
+        z_box = None
+        if prob.lb is not None or prob.ub is not None:
+            z_box = np.empty(n)
+            z_box[self.perm] = lam_x
+        return x, y, z, z_box
+
+
+def hpipm_options(p: Profile) -> dict:
+    """HPIPM's options at profile ``p``: "speed" mode, its residual tolerances a decade
+    (stationarity, equality, inequality) and two decades (complementarity) below the
+    profile's tolerance, the floors of its slacks and multipliers (t_min, lam_min) at
+    1e-30; the "default" profile is judged at 1e-3 and gets the options of "low".
+
+    Why (measured on the LMPC QPs of t5.1-spiral and t5.2-eight from their starts, N = 10
+    and 50): HPIPM tests each residual entry, the suite (qpsolvers) sums the
+    complementarity into one duality gap, which came out at 2e-3..2e-2 with res_m_max =
+    1e-3 (fails the low profile) and at 1e-6..8e-4 with 1e-5. The plugin boxes every
+    variable, infinite bounds at +-1e8, and with HPIPM's default floor lam_min = 1e-16 those
+    rows keep t * lam >= 1e-8: any res_m_max below that ran to the iteration limit (100)
+    while the gap was already 1e-13 (the "high accuracy" failure ``casadi_backend`` notes).
+    With the floors at 1e-30 the mid profile converges in 15-21 iterations.
+    """
+    tol = p.tol if p.eps_abs is None else p.eps_abs
+    return {"mode": "speed", "iter_max": p.max_iter or 100, "res_g_max": tol / 10,
+            "res_b_max": tol / 10, "res_d_max": tol / 10, "res_m_max": tol / 100,
+            "lam_min": 1e-30, "t_min": 1e-30}
+
+
+def structure(lq: Any) -> dict:
+    """The ``N``, ``nx``, ``nu``, ``ng`` options of CasADi's hpipm plugin for ``lq``'s
+    structured form (the one :class:`HpipmOcpBackend` solves)."""
+    return OcpForm.of(_lq_module().ParametricQP(lq, "sparse", dense_blocks=True)).dims
+
+
+#: HPIPM's return codes (hpipm_common.h), in words ``classify`` reads.
+_HPIPM_STATUS = {0: "success", 1: "maximum iterations reached", 2: "minimum step length",
+                 3: "NaN in the computations"}
+
+
+def _same(a: Any, b: Any) -> bool:
+    if a is None or b is None:
+        return a is b
+    return a is b or (np.shape(a) == np.shape(b) and np.array_equal(a, b))
+
+
+class HpipmOcpBackend(Backend):
+    """HPIPM with the stage structure of an LQData (see the module docstring)."""
+
+    accepts = "lq"
+
+    def __init__(self, name, profile, time_limit=None):
+        super().__init__(name, profile, time_limit)
+        self._lq: Any = None  # the LQData the current form was built or updated for
+        self._form: OcpForm | None = None
+        self._fn: ca.Function | None = None
+        self._dm: tuple[ca.DM, ca.DM] | None = None
+
+    def _prepare(self, lq: Any) -> str:
+        """Make the structured form and conic function current for ``lq``; returns the path
+        taken, as native backends report it: "vectors" (only x0, q, r, c changed), "values"
+        (new stage matrices, same structure: values updated in place) or "setup"."""
+        old = self._lq
+        if old is not None and all(_same(getattr(old, f), getattr(lq, f)) for f in _STRUCTURE):
+            changed = {f: getattr(lq, f) for f in _MATRICES if not _same(getattr(old, f), getattr(lq, f))}
+            if not changed:
+                self._lq = lq
+                return "vectors"
+            self._form.qp.update_matrices(**changed)
+            self._form.refresh()
+            self._dm = None
+            self._lq = lq
+            return "values"
+        self._lq = self._form = self._fn = self._dm = None
+        qp = _lq_module().ParametricQP(lq, "sparse", dense_blocks=True)
+        form = OcpForm.of(qp)
+        opts = {"error_on_fail": False, "hpipm": hpipm_options(self.profile), **form.dims}
+        self._fn = ca.conic("qp", "hpipm", {"h": _dm(form.H).sparsity(), "a": _dm(form.A).sparsity()},
+                            opts)
+        self._form, self._lq = form, lq
+        return "setup"
+
+    def solve(self, problem: Any, warm: WarmStart | None) -> RawSolution:
+        lq_mod = _lq_module()
+        if not isinstance(problem, lq_mod.LQData):
+            return RawSolution(Status.ERROR, message=(
+                f"hpipm solves LQ optimal control problems (solvers.lq.LQData or ParametricQP), "
+                f"not a {type(problem).__name__}; pick a QP backend"))
+        t0 = time.perf_counter()
+        try:
+            how = self._prepare(problem)
+        except ValueError as exc:  # move blocking, or a structure the plugin refuses
+            return RawSolution(Status.ERROR, message=str(exc))
+        form = self._form
+        prob = form.qp.problem(x0=problem.x0, q=problem.q, r=problem.r, c=problem.c)
+        if self._dm is None:
+            self._dm = (_dm(form.H), _dm(form.A))
+        args = form.vectors(prob)
+        setup_time = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        res = self._fn(h=self._dm[0], a=self._dm[1], **args)
+        measured = time.perf_counter() - t1
+        stats = self._fn.stats()
+        code = stats.get("return_status")
+        text = f"{stats.get('unified_return_status', '')} {_HPIPM_STATUS.get(code, code)}".strip()
+        w = np.asarray(res["x"], dtype=float).ravel()
+        finite = bool(np.all(np.isfinite(w)))
+        status = classify(bool(stats.get("success")), w if finite else None, text)
+        iters = stats.get("iter_count", -1)
+        out = RawSolution(status, iterations=int(iters) if iters is not None and iters >= 0 else None,
+                          setup_time=setup_time, solve_time=stats.get("t_wall_solver") or measured,
+                          message=text, extra={"update": how})
+        if status not in (Status.INFEASIBLE, Status.ERROR) and finite:
+            out.x, out.y, out.z, out.z_box = form.unpack(
+                w, np.asarray(res["lam_a"], dtype=float).ravel(),
+                np.asarray(res["lam_x"], dtype=float).ravel(), prob)
+        return out
+
+
+def backends() -> dict[str, Callable]:
+    return {"hpipm": HpipmOcpBackend}

@@ -1,0 +1,114 @@
+"""The structured HPIPM backend (``solvers.backends.hpipm_ocp``): the LQ problem solved stage
+by stage equals Clarabel on the sparse QP of the same problem (primal, LQ cost), and its
+multipliers mapped back to the sparse form pass the suite's KKT verification."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from problems.lq_tracking import LQTracking
+from problems.scenarios import get_scenario
+from solvers.backends import Session
+from solvers.backends.clarabel_native import ClarabelBackend
+from solvers.backends.hpipm_ocp import HpipmOcpBackend, structure
+from solvers.lq import LQData, solve_riccati
+from solvers.types import Status, get_profile
+
+
+def session(factory, name, profile):
+    return Session(name, factory, get_profile(profile), None)
+
+
+def reference(lq: LQData):
+    """Clarabel at the high profile on the sparse QP of ``lq`` (the session compiles it)."""
+    with session(ClarabelBackend, "clarabel", "high") as s:
+        res = s.solve(lq.compile("sparse"))
+    assert res.success("high")
+    return res
+
+
+def assert_same(res, ref, *, atol):
+    assert res.status is Status.OPTIMAL and res.success("mid"), res.message
+    scale = max(1.0, float(np.abs(ref.x).max()))
+    np.testing.assert_allclose(res.x, ref.x, atol=atol * scale)
+    assert abs(res.objective - ref.objective) <= 1e-6 * max(1.0, abs(ref.objective))
+
+
+@pytest.fixture(scope="module")
+def lmpc_lq():
+    """The LMPC QP of section 5.4.1's spiral from (0, 0, 0), N = 10: rotor limits hard,
+    the wall and angle bounds soft; 1 m from the reference the rotor rows are active."""
+    inst = get_scenario("t5.1-spiral").build()
+    ocp = LQTracking(inst, 10)
+    return ocp, ocp.lq_at(0, inst.x0)
+
+
+def test_structured_hpipm_equals_clarabel_on_the_lmpc_qp(lmpc_lq):
+    ocp, lq = lmpc_lq
+    ref = reference(lq)
+    X, U = ref.extra["X"], ref.extra["U"]
+    assert ocp.active_constraints(X + ocp.x_trim, U + ocp.u_trim)["input"] > 0  # not vacuous
+    assert lq.has_soft()
+    with session(HpipmOcpBackend, "hpipm", "mid") as s:
+        res = s.solve(lq)
+    assert_same(res, ref, atol=1e-4)
+    np.testing.assert_allclose(res.extra["U"], U, atol=1e-3)
+
+
+def constrained_lq(seed: int, N: int = 8, nx: int = 5, nu: int = 2) -> LQData:
+    """A random time-varying LQ problem whose input bounds, hard state bounds and (partly
+    soft) general rows cut its unconstrained optimum; one row is missing at one stage."""
+    rng = np.random.default_rng(seed)
+    A = np.eye(nx) + 0.3 * rng.standard_normal((N, nx, nx)) / np.sqrt(nx)
+    B = rng.standard_normal((N, nx, nu)) / np.sqrt(nx)
+    M = rng.standard_normal((N + 1, nx, nx))
+    Q = M @ np.swapaxes(M, 1, 2) / nx + 0.1 * np.eye(nx)
+    M = rng.standard_normal((N, nu, nu))
+    R = M @ np.swapaxes(M, 1, 2) / nu + 0.1 * np.eye(nu)
+    lq = LQData(A=A, B=B, Q=Q, R=R, x0=rng.standard_normal(nx), c=0.1 * rng.standard_normal((N, nx)),
+                q=rng.standard_normal((N + 1, nx)), r=rng.standard_normal((N, nu)))
+    _, U0, _ = solve_riccati(lq)
+    Uf = 0.5 * U0
+    Xf = lq.rollout(Uf)
+    ub = 1.01 * np.abs(Uf).max()
+    xb = np.full(nx, np.inf)
+    xb[0] = 1.01 * np.abs(Xf[1:, 0]).max()
+    C, D = rng.standard_normal((3, nx)), rng.standard_normal((3, nu))
+    d = np.einsum("ij,kj->ki", C, Xf[:-1]) + np.einsum("ij,kj->ki", D, Uf)
+    d = np.vstack([d.max(axis=0) + 0.01] * N)
+    d[3, 1] = np.inf
+    return dataclasses.replace(lq, u_lb=-ub, u_ub=ub, x_lb=-xb, x_ub=xb, C=C, D=D, d=d,
+                               soft_cd=np.array([False, True, False]), rho=50.0, rho_quad=0.5)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_structured_hpipm_equals_clarabel_on_a_generic_lq(seed):
+    lq = constrained_lq(seed)
+    ref = reference(lq)
+    lq2 = dataclasses.replace(lq, Q=2.0 * lq.Q, R=0.5 * lq.R)  # new stage matrices, same structure
+    lq3 = dataclasses.replace(lq2, q=-lq2.q)  # new parameters only
+    with session(HpipmOcpBackend, "hpipm", "mid") as s:
+        results = [s.solve(p) for p in (lq, lq2, lq3)]
+    assert [r.extra["update"] for r in results] == ["setup", "values", "vectors"]
+    for p, res in zip((lq, lq2, lq3), results):
+        assert_same(res, ref if p is lq else reference(p), atol=1e-4)
+
+
+def test_structure_matches_the_variable_and_row_counts(lmpc_lq):
+    _, lq = lmpc_lq
+    dims = structure(lq)
+    qp = lq.compile("sparse")
+    N = lq.N
+    assert dims["N"] == N and len(dims["nx"]) == len(dims["nu"]) == len(dims["ng"]) == N + 1
+    assert dims["nx"][0] == 0 and dims["nu"][N] == 0 and dims["ng"][N] == 0
+    assert sum(dims["nx"]) + sum(dims["nu"]) == qp.n_vars
+    assert sum(dims["nx"][1:]) + sum(dims["ng"]) == qp.n_eq + qp.n_ineq
+
+
+def test_move_blocking_is_refused_with_a_reason():
+    lq = dataclasses.replace(constrained_lq(0), blocks=[4, 4])
+    with session(HpipmOcpBackend, "hpipm", "mid") as s:
+        res = s.solve(lq)
+    assert res.status is Status.ERROR and "blocking" in res.message
