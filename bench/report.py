@@ -270,7 +270,43 @@ def thesis_tables(df, store: Store | None = None) -> tuple[str, list[dict]]:
     return "\n".join(parts) + "\n", orderings
 
 
+#: plant-level state-bound excursion (m or rad, ``max_state_violation``) within which a run
+#: counts as keeping the constraints: the soft-constrained LMPC's measured excursions are
+#: 2e-4 to 2e-3; 1e-2 is 1 cm or 0.57 deg
+CONSTRAINT_TOL = 1e-2
+
+
+def _constraint_verdict(sc, canon: dict, table: str, orderings: list) -> str:
+    """Table 5.1's claim: the ``keeps_constraints`` controllers complete the whole run within
+    the state bounds on the plant, the table's other controllers leave them or diverge."""
+    ctrls = [c for c in sc.controllers if c in canon]
+    if len(ctrls) < len(sc.controllers):
+        missing = [c for c in sc.controllers if c not in canon]
+        return f"(constraint claim not comparable: {', '.join(missing)} not run)"
+    n_full = int(round(sc.duration / sc.dt))
+    facts, holds = [], True
+    for c in ctrls:
+        r = canon[c]
+        viol = float(_num0(r.get("max_state_violation")))
+        n = int(_num0(r.get("n_steps")))
+        kept = r.get("status") == "completed" and n >= n_full and viol <= CONSTRAINT_TOL
+        expected = c in sc.keeps_constraints
+        holds &= kept == expected
+        what = ("kept the bounds" if kept else
+                f"{r.get('status')} at step {n}" if r.get("status") != "completed" else "left the bounds")
+        facts.append(f"{c} {what} (largest excursion {viol:.3g})")
+    orderings.append({"table": table, "scenario": sc.name, "thesis": list(sc.keeps_constraints),
+                      "suite": [c for c in ctrls if c in sc.keeps_constraints], "holds": holds,
+                      "basis": f"constraint satisfaction on the plant, full duration, tolerance {CONSTRAINT_TOL:g}"})
+    claim = (f"{', '.join(sc.keeps_constraints)} keeps the state bounds on the plant, "
+             f"{', '.join(c for c in sc.controllers if c not in sc.keeps_constraints)} does not")
+    return (f"Constraint claim (thesis: {claim}; tolerance {CONSTRAINT_TOL:g} m or rad, full duration): "
+            f"{'; '.join(facts)} — **{'holds' if holds else 'does not hold'}**.")
+
+
 def _ordering(sc, canon: dict, store: Store | None, table: str, orderings: list) -> str:
+    if sc.keeps_constraints:
+        return _constraint_verdict(sc, canon, table, orderings)
     th_mean = {c: float(np.mean(v)) for c, v in sc.thesis.items()}
     cands = {c: r for c, r in canon.items() if c in th_mean}
     if len(cands) < 2:

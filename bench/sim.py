@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from problems.controllers.base import ControlOutput, Controller
+from problems.domain import Domain, domain_violation
 from problems.scenarios import ScenarioInstance
 from solvers.types import Status
 
@@ -79,9 +80,14 @@ def step_verdict(controller: Controller, out: ControlOutput) -> str:
 
 
 def simulate(inst: ScenarioInstance, controller: Controller, *, substeps: int = 4,
-             n_steps: int | None = None, divergence_bound: float = 1e3) -> Trace:
-    """Run `controller` on the scenario's plant from its initial state."""
-    s = inst.system
+             n_steps: int | None = None, domain: Domain = Domain()) -> Trace:
+    """Run `controller` on the scenario's plant from its initial state; the run ends as
+    ``diverged`` with the reason as soon as the plant leaves the model's domain
+    (:func:`problems.domain.domain_violation`: a flipped quad, a quad below the payload, a
+    slack cable, the payload far from its reference, a non-finite state). The plant is
+    ``inst.plant`` (the controllers' model ``inst.system`` unless the scenario declares a
+    model mismatch)."""
+    s = inst.plant
     K = inst.n_steps if n_steps is None else int(n_steps)
     dt = inst.dt
     stepper = s.stepper(substeps)
@@ -99,6 +105,8 @@ def simulate(inst: ScenarioInstance, controller: Controller, *, substeps: int = 
     disturbances = inst.scenario.disturbances
     saturate = inst.scenario.rotor_limits
     w = np.zeros(s.nw)
+    x_ref, _ = inst.ref_window(0, K + 1)
+    ref_pos = x_ref[:, 0:6:2]  # payload position (interleaved state: xP, dxP, yP, ...)
     for k in range(K):
         t = k * dt
         t0 = time.perf_counter()
@@ -132,12 +140,12 @@ def simulate(inst: ScenarioInstance, controller: Controller, *, substeps: int = 
         U_app[k] = u
         x = np.asarray(stepper(x, u, w, dt)).ravel()
         X[k + 1] = x
-        if not np.all(np.isfinite(x)) or np.max(np.abs(x[0:6:2])) > divergence_bound:
-            status, message, k_done = "diverged", f"plant state diverged at step {k + 1}", k + 1
+        why = domain_violation(s, x, u, w, ref_position=ref_pos[min(k + 1, len(ref_pos) - 1)], domain=domain)
+        if why is not None:
+            status, message, k_done = "diverged", f"left the model's domain at step {k + 1}: {why}", k + 1
             break
     n = k_done  # steps with a recorded input
     t_axis = dt * np.arange(K + 1)
-    x_ref, _ = inst.ref_window(0, K + 1)
     return Trace(
         scenario=inst.scenario.name, controller=controller.name, backend=controller.backend,
         settings=controller.settings, t=t_axis[: n + 1], x=X[: n + 1], x_ref=x_ref[: n + 1],

@@ -16,14 +16,23 @@ SYSTEMS: dict[str, tuple[str, str]] = {
 _FACTORIES = {
     "one": PayloadSystem.single,
     "two": PayloadSystem.two,
-    "two-single": lambda: PayloadSystem.two(convention="single"),
-    "three": lambda: PayloadSystem(n_quads=3),
+    "two-single": lambda **kw: PayloadSystem.two(convention="single", **kw),
+    "three": lambda **kw: PayloadSystem(n_quads=3, **kw),
 }
 
 
+def make_system(name: str, params: dict | None = None) -> PayloadSystem:
+    """The named system, with ``params`` (PayloadSystem keywords such as ``payload_mass``)
+    overriding Table 4.1's values; cached: systems are immutable after construction."""
+    items = tuple(sorted((params or {}).items()))
+    return _make(name, tuple((k, tuple(v) if isinstance(v, list) else v) for k, v in items))
+
+
 @lru_cache(maxsize=None)
-def make_system(name: str) -> PayloadSystem:
-    """The named system (cached: systems are immutable after construction)."""
+def _make(name: str, params: tuple) -> PayloadSystem:
     if name not in _FACTORIES:
         raise ValueError(f"unknown system {name!r}; choose one of {sorted(_FACTORIES)}")
-    return _FACTORIES[name]()
+    try:
+        return _FACTORIES[name](**dict(params))
+    except TypeError as exc:
+        raise ValueError(f"system {name!r}: bad parameters {dict(params)}: {exc}") from None

@@ -15,7 +15,17 @@ Tuning (documented choice): the outer loop at wn = 1 rad/s, zeta = 1, a third of
 cable pendulum's sqrt(g/L) = 3.1 rad/s so it does not excite the swing; the inner loop at
 wn = 10 rad/s, zeta = 0.8, ten times faster than the outer loop. Swing is not fed back:
 that is what separates this baseline from the model-based controllers. Options
-(``PD_SCHEMA``): ``wn``, ``zeta`` (outer loop), ``wn_att``, ``zeta_att`` (inner loop).
+(``PD_SCHEMA``): ``wn``, ``zeta`` (outer loop), ``wn_att``, ``zeta_att`` (inner loop),
+``feedforward``.
+
+Reference information (fair tables, Table 4.2): the acceleration feed-forward a_ref is
+what the scenario's full-state reference gives every controller. With the "hover"
+reference (the thesis' reading: hover attitude and cable angles along the whole path,
+``problems.reference_state``) the LQR gets no thrust or attitude feed-forward for the
+path's accelerations, so the PD gets none either (``feedforward="auto"`` -> "none"); with
+the "quasi_static" reference (the ``-qs`` scenarios) both get it (-> "acceleration").
+Measured on t4.2-three-doors before this rule (PD with, LQR without): PD 0.0126 / 0.0125 /
+0.0001 m beat LQR 0.102 / 0.079 / 0.011 m, against the thesis' LQR-first ordering.
 """
 from __future__ import annotations
 
@@ -32,6 +42,9 @@ PD_SCHEMA = {
     "wn_att": Option(float, 10.0, "inner (attitude) loop natural frequency, rad/s", low=0.0, low_open=True,
                      nullable=False),
     "zeta_att": Option(float, 0.8, "inner loop damping ratio", low=0.0, nullable=False),
+    "feedforward": Option(str, "auto", "reference acceleration feed-forward: 'auto' follows the "
+                          "scenario's reference mode (hover: none, quasi_static: acceleration)",
+                          choices=("auto", "acceleration", "none"), nullable=False),
 }
 
 
@@ -45,6 +58,10 @@ class PDController(Controller):
         wn, zeta, wa, za = o["wn"], o["zeta"], o["wn_att"], o["zeta_att"]
         self.kp, self.kd = wn**2, 2 * zeta * wn
         self.kp_att, self.kd_att = wa**2, 2 * za * wa
+        ff = o["feedforward"]
+        if ff == "auto":
+            ff = "none" if self.inst.scenario.reference_mode == "hover" else "acceleration"
+        self.feedforward = ff
         s = self.system
         self.m_total = s.payload_mass + sum(q.mass for q in s.quads)
         self.set_plan(None)
@@ -64,7 +81,8 @@ class PDController(Controller):
         self._vel = np.array([v for _, v in pv])
         # the acceleration feed-forward: a plan's thrust vectors already carry it (its
         # F_ff is the planned force), the hover trim's do not
-        self._acc = np.gradient(self._vel, inst.dt, axis=0) if plan is None else np.zeros_like(self._vel)
+        use_acc = plan is None and self.feedforward == "acceleration"
+        self._acc = np.gradient(self._vel, inst.dt, axis=0) if use_acc else np.zeros_like(self._vel)
         if plan is None:  # hover-trim feed-forward
             dirs = s.thrust_directions(inst.trim.x)
             self._ff = np.tile((inst.trim.u[0::4, None] * dirs)[None], (len(X), 1, 1))

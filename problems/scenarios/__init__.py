@@ -90,6 +90,12 @@ class Scenario:
     # extra RMSE windows (name, t0, t1) in s, reported beside the full-run RMSE: where the
     # thesis' values cannot cover the whole run (e.g. an approach from far away)
     rmse_windows: tuple[tuple[str, float, float], ...] = ()
+    # a table whose claim is about constraints, not RMSE (Table 5.1): the controllers the
+    # thesis says keep the state bounds on the plant; the table's other controllers do not
+    keeps_constraints: tuple[str, ...] = ()
+    # the plant's parameters where they differ from the controllers' model (PayloadSystem
+    # keywords, e.g. {"payload_mass": 0.24}): a model mismatch the controllers do not know
+    plant_params: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for w in self.rmse_windows:
@@ -119,7 +125,11 @@ class ScenarioInstance:
         from problems.references import make_reference
 
         self.scenario = scenario
+        #: the controllers' model; ``plant`` is what the closed loop simulates (the same
+        #: object unless the scenario declares ``plant_params``)
         self.system: PayloadSystem = make_system(scenario.system)
+        self.plant: PayloadSystem = (make_system(scenario.system, scenario.plant_params)
+                                     if scenario.plant_params else self.system)
         s = self.system
         self.dt = scenario.dt
         self.n_steps = int(round(scenario.duration / scenario.dt))

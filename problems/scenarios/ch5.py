@@ -71,14 +71,27 @@ Table 5.2 (L1231-1295), both trajectories:
   after the rotor saturation (an external force along each body z axis), so it is a true
   model mismatch the LMPC does not know. A multiplicative reading (x1.5, +3 N per quad at
   trim) would need a new Disturbance kind.
+- "the changes of the model parameters are considered and same external disturbances are
+  applied" (L1144), with no parameter or size printed: read as a **payload 20 % heavier in
+  the plant than in every controller's model** (0.24 kg against Table 4.1's 0.2 kg,
+  ``T52_PLANT``): the parameter a transport task least controls, and a size that shifts the
+  hover thrust by 2.8 % per quad, well inside the rotor limits. The plant starts from the
+  model's trim, so it sags at first; the controllers keep Table 4.1's model. The
+  ``-nominal`` variants (no table) run the same scenarios without the mismatch.
 - ``thesis`` holds Table 5.2's RMSE for "nmpc" and "lmpc" (x, y, z in m). The thesis does
   not state its RMSE window; its values (mm) cannot include the ~1.8 m approach from the
   start point, so compare the converged part too (see docs/thesis_scenarios.md section 6).
 
 Section 5.4.1's LMPC-vs-LQR RMSE (Table 5.1) is missing from the thesis (cited L1921 with
-"0.0012 (m) using LMPC"): those scenarios carry no thesis values.
+"0.0012 (m) using LMPC"): those scenarios carry no thesis values. Their claim is about
+constraints ("the x direction constraint is clearly observed", L1219, against the LQR that
+knows none), so the report judges Table 5.1 by constraint satisfaction on the plant
+(``keeps_constraints``): the LMPC completes within the state bounds, the saturated LQR
+leaves them or diverges.
 """
-from problems.scenarios import Disturbance, Scenario, register
+from dataclasses import replace
+
+from problems.scenarios import SCENARIOS, Disturbance, Scenario, register
 from problems.scenarios.ch4 import Q_TWO, R_TWO
 
 THESIS_HORIZON = 900  # L1150: "prediction horizon is selected as 900 steps"
@@ -99,6 +112,7 @@ THRUST_DISTURBANCE = Disturbance("thrust", 1.5, start=20.0, quad=None)  # L1233,
 # approach, so the suite reports, beside the whole run, the converged undisturbed part and
 # the disturbed part (our choice of windows: 10 s settles the approach in every run measured)
 T52_WINDOWS = (("converged", 10.0, 20.0), ("disturbed", 20.0, 30.0))
+T52_PLANT = {"payload_mass": 0.24}  # L1144 "changes of the model parameters", our reading
 
 _COMMON = dict(system="two-single", cable_angles_deg=CABLES, duration=30.0, Q=Q_TWO, R=R_TWO,
                horizon=50)
@@ -109,7 +123,7 @@ register(Scenario(
                 "cable angles +-2/+-5 deg, rotor limits; LMPC vs saturated LQR",
     reference="spiral", reference_params={"period": SPIRAL_PERIOD_541}, start=(0.0, 0.0, 0.0),
     state_bounds={"xP": (-0.5, None), **ANGLES_541},
-    controllers=("lmpc", "lqr"), table="5.1", **_COMMON,
+    controllers=("lmpc", "lqr"), table="5.1", keeps_constraints=("lmpc",), **_COMMON,
 ))
 register(Scenario(
     name="t5.1-eight",
@@ -117,7 +131,7 @@ register(Scenario(
                 "-1 <= y <= 1, rotor limits; LMPC vs saturated LQR",
     reference="eight", start=(0.0, 0.0, 0.0),
     state_bounds={"xP": (-0.4, None), "yP": (-1.0, 1.0)},
-    controllers=("lmpc", "lqr"), table="5.1", **_COMMON,
+    controllers=("lmpc", "lqr"), table="5.1", keeps_constraints=("lmpc",), **_COMMON,
 ))
 register(Scenario(
     name="t5.2-spiral",
@@ -126,7 +140,7 @@ register(Scenario(
     reference="spiral", start=(-1.0, 1.5, 0.0), state_bounds=BOUNDS_T52,
     disturbances=(THRUST_DISTURBANCE,), controllers=("nmpc", "lmpc"), table="5.2",
     thesis={"nmpc": (0.0052, 0.0032, 0.00152), "lmpc": (0.0054, 0.0042, 0.00331)},
-    rmse_windows=T52_WINDOWS,
+    rmse_windows=T52_WINDOWS, plant_params=T52_PLANT,
     **_COMMON,
 ))
 register(Scenario(
@@ -136,9 +150,13 @@ register(Scenario(
     reference="eight", start=(-1.0, 1.5, 0.0), state_bounds=BOUNDS_T52,
     disturbances=(THRUST_DISTURBANCE,), controllers=("nmpc", "lmpc"), table="5.2",
     thesis={"nmpc": (0.00125, 0.00172, 0.00241), "lmpc": (0.0024, 0.0073, 0.0027)},
-    rmse_windows=T52_WINDOWS,
+    rmse_windows=T52_WINDOWS, plant_params=T52_PLANT,
     **_COMMON,
 ))
+for _name in ("t5.2-spiral", "t5.2-eight"):  # the same without the model mismatch (no table)
+    _base = SCENARIOS[_name]
+    register(replace(_base, name=f"{_name}-nominal", table="", thesis={}, plant_params={},
+                     description=_base.description + "; no model mismatch (plant = model)"))
 # beyond the thesis: three quads (azel convention, cables at 45 deg elevation, 120 deg apart),
 # section 5.4.1's spiral, start and wall; weights extended per quad as for two. See
 # THREE_CABLE_BANDS for the cable-angle bounds and why they are needed.
