@@ -5,18 +5,28 @@ the run's identity and its plant-level outcomes; regenerate it with one command:
 
     cablebench run --suite baseline --out results/runs/baseline && cablebench check --update
 
-Tolerances (``TOLERANCES``), stated per metric as |new - old| <= atol + rtol |old|:
+Tolerances (``TOLERANCES``), per metric: a change is a regression when
+|new - old| > max(floor, rtol |old|). The relative part (1 %) is well inside the 5 % change
+the check must see; the floor is what the metric can resolve, so that a change of a small or
+zero value is seen too:
 
 - ``status`` and ``n_steps`` must be equal: a run that used to complete and now errors,
   diverges or stops early is a regression; one that used to fail and now completes is
   reported as an improvement, not a failure (update the baseline); a run that hit its
   per-run time limit on either side is listed as not comparable (the limit is the
   machine's verdict, not the code's);
-- payload RMSE per axis and the maximum tracking error: atol 1e-4 m, rtol 2 % (the plant
-  and the controllers are deterministic; this absorbs BLAS and solver-version noise across
-  machines, not a change of behaviour);
-- state-bound and rotor-limit violations: atol 1e-3 (m / rad / N), rtol 5 %;
-- failed solves: atol 2, rtol 10 %.
+- payload RMSE per axis and the maximum tracking error: floor 1e-7 m, rtol 1 %;
+- state-bound violation: floor 1e-7 (SI: m, rad, m/s), rtol 1 %; rotor-limit violation of
+  the applied inputs: floor 1e-9 N (the plant clips them: rounding, 1e-15 N, is all there
+  is), rtol 1 %;
+- failed solves: exact (the runs are deterministic: the same code on the same inputs fails
+  the same solves).
+
+Measured (``tests/bench/test_check_tolerances.py``): the runs are bit-identical run to run;
+the stored baseline's 9 significant digits round the values by at most 5e-9 of each; moving
+the start state by 1e-12 (rounding-level noise) moves no RMSE by more than 2e-11 m. So the
+floors sit four orders of magnitude above the noise and below the smallest 5 % change in the
+baseline (3.5e-7 m: rmse_z of 6.9e-6 m).
 
 Timing columns are never compared: timings belong to the machine, not to the code (the
 baseline keeps each run's wall time only so that a test can pick the runs that fit a budget).
@@ -33,11 +43,11 @@ DEFAULT_BASELINE = "baseline.csv"
 ID_COLUMNS = ("run_id", "scenario", "controller", "backend", "settings", "horizon", "seed", "duration",
               "n_steps_requested")
 EXACT = ("status", "n_steps")
-TOLERANCES: dict[str, tuple[float, float]] = {  # metric -> (atol, rtol)
-    "rmse_x": (1e-4, 0.02), "rmse_y": (1e-4, 0.02), "rmse_z": (1e-4, 0.02),
-    "max_tracking_error": (1e-4, 0.02),
-    "max_state_violation": (1e-3, 0.05), "max_input_violation": (1e-3, 0.05),
-    "n_failures": (2.0, 0.10),
+TOLERANCES: dict[str, tuple[float, float]] = {  # metric -> (floor, rtol): |new - old| <= max(floor, rtol |old|)
+    "rmse_x": (1e-7, 0.01), "rmse_y": (1e-7, 0.01), "rmse_z": (1e-7, 0.01),
+    "max_tracking_error": (1e-7, 0.01),
+    "max_state_violation": (1e-7, 0.01), "max_input_violation": (1e-9, 0.01),
+    "n_failures": (0.0, 0.0),
 }
 INFO = ("wall_time", "spec")  # never compared: the run's wall time (for test budgets) and its spec
 BASELINE_COLUMNS = ID_COLUMNS + EXACT + tuple(TOLERANCES) + INFO
@@ -80,6 +90,11 @@ class CheckReport:
     def ok(self) -> bool:
         return not self.regressions and not self.missing
 
+    @property
+    def exit_code(self) -> int:
+        """0 when every compared metric is within tolerance, 1 on a regression or a missing run."""
+        return 0 if self.ok else 1
+
     def text(self) -> str:
         out = [f"cablebench check: {self.run_dir} against {self.baseline}: "
                f"{self.n_compared} runs compared, {len(self.regressions)} regressions, "
@@ -105,6 +120,17 @@ class CheckReport:
             out.append("\nFAILED. If the change is intended, regenerate the baseline:\n"
                        "  cablebench run --suite baseline --out results/runs/baseline && cablebench check --update")
         return "\n".join(out)
+
+
+def tolerance(metric: str, old: float) -> float:
+    """The largest change of ``metric`` from baseline value ``old`` that is not a regression."""
+    floor, rtol = TOLERANCES[metric]
+    return max(floor, rtol * abs(old)) if math.isfinite(old) else 0.0
+
+
+class CheckUsageError(ValueError):
+    """A check that cannot be made (no baseline file, an unreadable or empty baseline, no
+    run directory): a usage error, exit code 2, never mistaken for a regression (exit 1)."""
 
 
 def _label(r: dict) -> str:
@@ -140,6 +166,9 @@ def _load_baseline(path: Path) -> dict[str, dict]:
     import pandas as pd
 
     df = pd.read_csv(path, keep_default_na=True)
+    lacking = [c for c in ("run_id", "status") if c not in df.columns]
+    if lacking:
+        raise ValueError(f"no column {', '.join(lacking)}")
     return {str(r["run_id"]): r for r in df.to_dict("records")}
 
 
@@ -168,28 +197,43 @@ def compare_rows(baseline: dict[str, dict], rows: dict[str, dict], report: Check
         n_old, n_new = _num(old.get("n_steps")), _num(new.get("n_steps"))
         if not (n_old == n_new or (math.isnan(n_old) and math.isnan(n_new))):
             report.regressions.append(Change(label, "n_steps", n_old, n_new))
-        for metric, (atol, rtol) in TOLERANCES.items():
+        for metric in TOLERANCES:
             a, b = _num(old.get(metric)), _num(new.get(metric))
             if math.isnan(a) and math.isnan(b):
                 continue
-            tol = atol + rtol * abs(a) if not math.isnan(a) else 0.0
-            if math.isnan(a) or math.isnan(b) or abs(b - a) > tol:
-                report.regressions.append(Change(label, metric, a, b, f"{tol:.3g}"))
+            if math.isnan(a) or math.isnan(b) or abs(b - a) > tolerance(metric, a):
+                report.regressions.append(Change(label, metric, a, b, f"{tolerance(metric, a):.3g}"))
     report.new = [_label(r) for rid, r in rows.items() if rid not in baseline]
     return report
 
 
 def check_run(run_dir: str | Path, baseline: str | Path, *, only: set[str] | None = None) -> CheckReport:
-    """Compare the run in ``run_dir`` with ``baseline`` (``only``: these run_ids only)."""
+    """Compare the run in ``run_dir`` with ``baseline`` (``only``: these run_ids only).
+    Raises :class:`CheckUsageError` when there is nothing to compare against."""
     run_dir, baseline = Path(run_dir), Path(baseline)
-    report = CheckReport(baseline, run_dir)
-    if not baseline.is_file():
-        report.missing.append(f"(no baseline file {baseline}; create it with `cablebench check {run_dir} --update`)")
-        return report
-    base = _load_baseline(baseline)
+    base = load_baseline(baseline, run_dir)
+    if not run_dir.is_dir():
+        raise CheckUsageError(f"no run directory {run_dir}; make one with "
+                              f"`cablebench run --suite baseline --out {run_dir}`")
     if only is not None:
         base = {k: v for k, v in base.items() if k in only}
-    return compare_rows(base, _run_rows(run_dir), report)
+    return compare_rows(base, _run_rows(run_dir), CheckReport(baseline, run_dir))
+
+
+def load_baseline(baseline: str | Path, run_dir: str | Path | None = None) -> dict[str, dict]:
+    """run_id -> baseline row; :class:`CheckUsageError` naming the file and the fix when it
+    is missing, unreadable or names no runs."""
+    baseline = Path(baseline)
+    fix = f"create it with `cablebench check {run_dir or 'RUN_DIR'} --update`"
+    if not baseline.is_file():
+        raise CheckUsageError(f"no baseline file {baseline}; {fix}, or pass --baseline FILE")
+    try:
+        base = _load_baseline(baseline)
+    except Exception as exc:  # not a CSV, or no run_id column
+        raise CheckUsageError(f"baseline file {baseline} is unreadable ({type(exc).__name__}: {exc}); {fix}") from None
+    if not base:
+        raise CheckUsageError(f"baseline file {baseline} names no runs; {fix}")
+    return base
 
 
 def baseline_specs(baseline: str | Path, *, budget: float | None = None) -> list:
@@ -206,10 +250,6 @@ def baseline_specs(baseline: str | Path, *, budget: float | None = None) -> list
     return [RunSpec.from_dict(json.loads(r)) for r in df["spec"] if isinstance(r, str) and r]
 
 
-def _is_missing(v) -> bool:
-    return not _present(v)
-
-
 def update_baseline(run_dir: str | Path, baseline: str | Path) -> int:
     """Write the baseline from a run (first repeat of each spec; identity and checked metrics only)."""
     import pandas as pd
@@ -217,6 +257,9 @@ def update_baseline(run_dir: str | Path, baseline: str | Path) -> int:
     from bench.store import atomic_write
 
     rows = list(_run_rows(Path(run_dir)).values())
+    if not rows:
+        raise CheckUsageError(f"no finished runs in {run_dir} to make a baseline from; "
+                              f"run `cablebench run --suite baseline --out {run_dir}` first")
     df = pd.DataFrame(rows)
     for c in BASELINE_COLUMNS:
         if c not in df:

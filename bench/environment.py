@@ -101,6 +101,18 @@ def capture(backends: bool = True) -> dict:
         from bench.suites import installed_backends
 
         env["backends"] = installed_backends()
+    try:  # compiled model derivatives: the compiler, flags, cache, and why the VM if it is used
+        from solvers.nlp import codegen
+
+        env["codegen"] = codegen.status()
+    except Exception as exc:  # never let the record fail a run
+        env["codegen"] = {"available": False, "reason": f"{type(exc).__name__}: {exc}"}
+    try:
+        from solvers.acados.install import describe
+
+        env["acados"] = describe()
+    except Exception as exc:
+        env["acados"] = {"available": False, "reason": f"{type(exc).__name__}: {exc}"}
     return env
 
 

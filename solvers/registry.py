@@ -1,10 +1,15 @@
 """Backend names, from guarded imports: a missing package means its backends are not listed.
 
 Names are stable strings: ``cvxpy/<SOLVER>``, ``qpsolvers/<solver>``, ``casadi/<plugin>``,
-and the natives ``osqp``, ``piqp``, ``proxqp``, ``clarabel``, ``riccati``. Each family
-module lists what works here (``backends()``); a name's family is read from its prefix, so
-asking for ``osqp`` never imports cvxpy nor runs CasADi's plugin probe. Test doubles and
-experiments join through :func:`register`.
+and the natives ``osqp``, ``piqp``, ``proxqp``, ``clarabel``, ``riccati`` (QP backends), and
+the NLP backends ``casadi/ipopt``, ``casadi/fatrop``, ``casadi/sqpmethod+<qp>``
+(:mod:`solvers.nlp.casadi_nlp`, on :class:`solvers.nlp.ocp.MultipleShootingOCP` problems;
+listed by ``available_backends("nlp")`` or ``("all")``, so that QP callers keep iterating
+over QP backends only).
+Each family module lists what works here (``backends()``); a name's family is read from its
+prefix, so asking for ``osqp`` never imports cvxpy nor runs CasADi's plugin probe. Test
+doubles and experiments join through :func:`register`. A factory whose ``accepts`` is
+"nlp" opens an :class:`solvers.nlp.casadi_nlp.NLPSession` instead of a QP session.
 """
 from __future__ import annotations
 
@@ -26,26 +31,46 @@ FAMILIES: dict[str, str] = {  # name prefix -> module of solvers.backends
     "riccati": "riccati_backend",
 }
 
+#: NLP families: name prefix -> module under solvers.nlp (beside the QP family of the prefix)
+NLP_FAMILIES: dict[str, str] = {"casadi": "casadi_nlp"}
+
 _registered: dict[str, Factory] = {}
 
 
-@functools.cache
-def _family(prefix: str) -> dict[str, Factory]:
-    """The backends one family provides here; {} if its package is missing or broken."""
-    module = FAMILIES.get(prefix)
-    if module is None:
-        return {}
+def _load(module: str) -> dict[str, Factory]:
     try:
-        mod = importlib.import_module(f"{__package__}.backends.{module}")
+        mod = importlib.import_module(module)
     except (ImportError, OSError):  # package missing, or its shared library fails to load
         return {}
     return mod.backends()
 
 
-def available_backends() -> list[str]:
-    """Every backend name that is installed and works here, then registered ones."""
-    names = [name for prefix in FAMILIES for name in _family(prefix)]
-    return names + [name for name in _registered if name not in names]
+@functools.cache
+def _family(prefix: str, kind: str = "qp") -> dict[str, Factory]:
+    """The backends of one kind ("qp" or "nlp") one family provides here; {} if its package
+    is missing or broken."""
+    table = FAMILIES if kind == "qp" else NLP_FAMILIES
+    if prefix not in table:
+        return {}
+    return _load(f"{__package__}.{'backends' if kind == 'qp' else 'nlp'}.{table[prefix]}")
+
+
+def available_backends(kind: str = "qp") -> list[str]:
+    """Every backend name of ``kind`` that is installed and works here, then registered ones:
+    "qp" (the default: QP backends, what QP callers iterate over), "nlp" (casadi/ipopt,
+    casadi/fatrop, casadi/sqpmethod+<qp>) or "all"."""
+    if kind not in ("qp", "nlp", "all"):
+        raise ValueError(f"kind must be 'qp', 'nlp' or 'all', got {kind!r}")
+    kinds = ("qp", "nlp") if kind == "all" else (kind,)
+    names = [name for k in kinds for prefix in (FAMILIES if k == "qp" else NLP_FAMILIES) for name in _family(prefix, k)]
+    if kind != "nlp":
+        names += [name for name in _registered if name not in names]
+    return names
+
+
+def is_nlp(name: str) -> bool:
+    """Whether ``name`` is an NLP backend (its sessions solve OCPs, not QPs)."""
+    return getattr(factory(name), "accepts", "qp") == "nlp"
 
 
 def register(name: str, factory: Factory, *, replace: bool = False) -> None:
@@ -53,7 +78,8 @@ def register(name: str, factory: Factory, *, replace: bool = False) -> None:
 
     For isolated sessions the factory must be picklable (a module-level class or function).
     """
-    if not replace and (name in _registered or name in _family(name.split("/", 1)[0])):
+    prefix = name.split("/", 1)[0]
+    if not replace and (name in _registered or name in _family(prefix) or name in _family(prefix, "nlp")):
         raise ValueError(f"backend {name!r} already exists; pass replace=True to override it")
     _registered[name] = factory
 
@@ -67,10 +93,11 @@ def factory(name: str) -> Factory:
     """The factory behind ``name``; ValueError listing the available names otherwise."""
     if name in _registered:
         return _registered[name]
-    found = _family(name.split("/", 1)[0]).get(name)
+    prefix = name.split("/", 1)[0]
+    found = _family(prefix).get(name) or _family(prefix, "nlp").get(name)
     if found is None:
         raise ValueError(
-            f"unknown backend {name!r}; available here: {', '.join(available_backends())}"
+            f"unknown backend {name!r}; available here: {', '.join(available_backends('all'))}"
         )
     return found
 
@@ -81,6 +108,7 @@ def open_session(
     *,
     time_limit: float | None = None,
     isolate: bool = False,
+    options: dict | None = None,
 ) -> Any:
     """A session solving problems with ``backend`` at accuracy profile ``settings``.
 
@@ -88,12 +116,24 @@ def open_session(
     solvers that have such an option, and a solve that overruns it is reported as
     ``time_limit``; it is a hard limit only with ``isolate=True``, where the solve runs in a
     worker process that is killed when the limit passes (and a crash of the solver is an
-    ``error`` result instead of the end of the program).
+    ``error`` result instead of the end of the program). ``options`` are backend options
+    (NLP backends: ``hessian``, ``max_iter``, ``solver_options``); QP backends take none.
+    NLP sessions run in-process (``isolate=True`` is refused: their compiled OCP functions
+    are not sent to a worker; the harness isolates whole runs instead).
     """
     profile = get_profile(settings)
     make = factory(backend)
     if time_limit is not None and not time_limit > 0:
         raise ValueError(f"time_limit must be a positive number of seconds, got {time_limit!r}")
+    if getattr(make, "accepts", "qp") == "nlp":
+        if isolate:
+            raise ValueError(f"{backend!r} is an NLP backend: isolate=True is not supported for NLP "
+                             "sessions (run the whole loop in an isolated worker, as the harness does)")
+        from .nlp.casadi_nlp import NLPSession
+
+        return NLPSession(backend, make, profile, time_limit, options)
+    if options:
+        raise ValueError(f"backend {backend!r} takes no options, got {sorted(options)}")
     if isolate:
         from .isolation import IsolatedSession
 

@@ -203,4 +203,5 @@ def describe() -> dict:
     inst, why = locate()
     if inst is None:
         return {"available": False, "reason": why}
-    return {"available": True, **{k: str(v) for k, v in asdict(inst).items()}}
+    return {"available": True, **{k: str(v) for k, v in asdict(inst).items()},
+            "solver_cache": str(cache_root() / "solvers")}

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import json
 
-from bench.check import check_run, update_baseline
+from bench.check import check_run, tolerance, update_baseline
 from bench.cli import main
 from bench.runner import run_sweep
 from bench.suites import build_specs
@@ -29,7 +29,7 @@ def test_check_passes_on_its_own_baseline_and_fails_on_a_perturbation(tmp_path, 
     row = json.loads(row_file.read_text())
     old = row["rmse_x"]
     row["rmse_x"] = old * 1.5 + 1e-3
-    row["rmse_y"] = row["rmse_y"] + 1e-6  # inside atol: not reported
+    row["rmse_y"] = row["rmse_y"] + 0.5 * tolerance("rmse_y", row["rmse_y"])  # inside the tolerance: not reported
     row_file.write_text(json.dumps(row))
     rep = check_run(tmp_path / "run", base)
     assert not rep.ok

@@ -14,7 +14,9 @@ from problems.scenarios import SCENARIOS
 
 
 def test_window_rmse_equals_a_direct_computation_on_the_time_axis():
-    sc = dataclasses.replace(SCENARIOS["t5.2-eight"], duration=1.0, disturbances=(),
+    # from a start 0.3 m off the reference: the LQR tracks it (from Table 5.2's far start it
+    # flies quad 1 down to the payload's level within 0.34 s, and the run ends as diverged)
+    sc = dataclasses.replace(SCENARIOS["t5.2-eight"], duration=1.0, disturbances=(), start=(0.3, 0.0, 0.0),
                              rmse_windows=(("early", 0.0, 0.4), ("late", 0.5, 1.0)))
     inst = sc.build()
     trace = simulate(inst, make_controller("lqr", inst))

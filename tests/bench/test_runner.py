@@ -51,17 +51,17 @@ def test_interrupted_sweep_resumes_with_only_the_missing_runs(tmp_path):
         return execute_run(spec, **kw)
 
     with pytest.raises(KeyboardInterrupt):
-        run_sweep(specs, tmp_path, run_fn=dies_at_third, progress=False)
+        run_sweep(specs, tmp_path, run_fn=dies_at_third, progress=False, isolate=False)
     assert len(Store(tmp_path).done_ids()) == 2
     assert len(pd.read_csv(tmp_path / "runs.csv")) == 2  # the table was written on the way out
     CALLS.clear()
-    res = run_sweep(specs, tmp_path, run_fn=counting_run, progress=False)
+    res = run_sweep(specs, tmp_path, run_fn=counting_run, progress=False, isolate=False)
     assert res.n_skipped == 2 and res.n_run == 4
     assert CALLS == [s.run_id for s in specs[2:]]  # exactly the missing runs, in order
     df = pd.read_csv(tmp_path / "runs.csv")
     assert sorted(df["run_id"]) == sorted(s.run_id for s in specs)
     CALLS.clear()
-    assert run_sweep(specs, tmp_path, run_fn=counting_run, progress=False).n_run == 0 and not CALLS
+    assert run_sweep(specs, tmp_path, run_fn=counting_run, progress=False, isolate=False).n_run == 0 and not CALLS
 
 
 def test_killed_process_then_rerun_completes_only_missing(tmp_path):
@@ -145,6 +145,90 @@ def test_processes_executor_isolates_a_crashing_run(tmp_path):
     assert serial["rmse_x"] == pytest.approx(rows[specs[2].run_id]["rmse_x"], rel=1e-12)
 
 
+SYNC_ENV = "CABLEBENCH_TEST_SYNC"  # the directory where the runs of the race test meet
+
+
+def _wait_for(path: Path, what: str, timeout: float = 120.0) -> None:
+    """Wait until ``path`` exists (the timeout only turns a deadlock into a failure)."""
+    end = time.monotonic() + timeout
+    while not path.exists():
+        if time.monotonic() > end:
+            raise TimeoutError(f"{what}: {path.name} did not appear in {timeout:g} s")
+        time.sleep(0.01)
+
+
+def _gone(pid: int) -> bool:
+    """The process has exited (a zombie waiting to be reaped counts as gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] == "Z"
+    except FileNotFoundError:
+        return True
+
+
+def paired_run(spec, **kw):
+    """Pairs of runs (seeds 2p, 2p+1) in flight together: the odd one kills its worker
+    exactly while the sweep's process is recording the even one's row."""
+    spec = RunSpec.from_dict(spec) if isinstance(spec, dict) else spec
+    sync, pair = Path(os.environ[SYNC_ENV]), spec.seed // 2
+    if spec.seed % 2:
+        (sync / f"started-{pair}").write_text(str(os.getpid()))
+        _wait_for(sync / f"recording-{pair}", "the sibling's row being recorded")
+        os._exit(3)
+    _wait_for(sync / f"started-{pair}", "the crashing run starting")
+    return execute_run(spec, **kw)
+
+
+def test_processes_executor_keeps_every_row_when_a_worker_dies_during_recording(tmp_path, monkeypatch):
+    """The race of a loaded machine, forced: a worker dies while the sweep's process is
+    busy writing a sibling's row. Both orders of the two workers occur (the second pair is
+    listed crasher first, so the worker that ran the first sibling gets the second crasher)."""
+    import bench.runner as runner
+
+    if not Path(f"/proc/{os.getpid()}/stat").exists():
+        pytest.skip("needs /proc to see a worker's death")
+    sync = tmp_path / "sync"
+    sync.mkdir()
+    monkeypatch.setenv(SYNC_ENV, str(sync))
+    record = runner._record
+
+    def record_while_the_crasher_dies(store, bar, row, trace=None):
+        if row["status"] == "completed":
+            pair = row["seed"] // 2
+            pid = int((sync / f"started-{pair}").read_text())
+            (sync / f"recording-{pair}").touch()
+            end = time.monotonic() + 120
+            while not _gone(pid) and time.monotonic() < end:
+                time.sleep(0.01)
+        record(store, bar, row, trace)
+
+    monkeypatch.setattr(runner, "_record", record_while_the_crasher_dies)
+    specs = build_specs(scenario="t4.2-three-doors", controller="lqr", seeds="0,1,3,2", n_steps=20)
+    run_sweep(specs, tmp_path / "out", executor="processes", workers=2, run_fn=paired_run, progress=False)
+    rows = Store(tmp_path / "out").rows()
+    assert sorted(rows) == sorted(s.run_id for s in specs)  # no row lost
+    status = {s.seed: rows[s.run_id]["status"] for s in specs}
+    assert status == {0: "completed", 1: "crashed", 2: "completed", 3: "crashed"}
+    assert all("exit code 3" in rows[s.run_id]["message"] for s in specs if s.seed % 2)
+
+
+def test_watchdog_without_a_time_limit_scales_with_the_planned_steps():
+    from bench.runner import (DEFAULT_SETUP_ALLOWANCE, DEFAULT_STEP_ALLOWANCE, WALL_BACKSTOP, planned_steps,
+                              run_watchdog)
+
+    assert planned_steps(RunSpec("t4.2-three-doors", "lqr")) == 2000  # 40 s at 50 Hz
+    assert planned_steps(RunSpec("t4.2-three-doors", "lqr", duration=2.0)) == 100
+    assert planned_steps(RunSpec("t4.2-three-doors", "lqr", n_steps=30, duration=2.0)) == 30
+    w = run_watchdog(RunSpec("t4.2-three-doors", "lqr", n_steps=30))
+    assert w.cpu == DEFAULT_SETUP_ALLOWANCE + 30 * DEFAULT_STEP_ALLOWANCE and w.wall == WALL_BACKSTOP * w.cpu
+    assert "default watchdog" in w.why and "30 planned steps" in w.why
+    limited = run_watchdog(RunSpec("t4.2-three-doors", "lqr", n_steps=30, time_limit=4.0))
+    assert limited.cpu == 6.0 and "4 s time limit" in limited.why  # hard_deadline(4) = 4 + max(2, 0.8)
+    assert run_watchdog(RunSpec("t4.2-three-doors", "lqr", n_steps=30), time_limit=30.0).cpu == 36.0
+    unknown = run_watchdog(RunSpec("no-such-scenario", "lqr"))  # fails at once when it runs
+    assert unknown.cpu == DEFAULT_SETUP_ALLOWANCE
+
+
 def hang_on_seed_one(spec, **kw):
     """Seed 1: a solve that never returns, busy in compiled code (no Python bytecode of the
     run sees its time limit); seed 2: one blocked without using CPU."""
@@ -185,7 +269,7 @@ def test_a_backend_that_keeps_timing_out_is_skipped(tmp_path):
         return {"row": failed_row(spec, status, "synthetic"), "trace": None}
 
     specs = [RunSpec("t4.3-eight", "lmpc", backend=b, seed=i) for i in range(4) for b in ("slow", "fast")]
-    run_sweep(specs, tmp_path, run_fn=slow_backend, skip_after_timeouts=2, progress=False)
+    run_sweep(specs, tmp_path, run_fn=slow_backend, skip_after_timeouts=2, progress=False, isolate=False)
     rows = Store(tmp_path).rows()
     assert calls.count("slow") == 2 and calls.count("fast") == 4
     assert [rows[s.run_id]["status"] for s in specs if s.backend == "slow"] == ["timeout"] * 2 + ["skipped"] * 2

@@ -19,7 +19,7 @@ from solvers.types import Status
 MINE = ("pd", "lqr", "game", "ilqr", "ilqr_rh", "pd_planner")
 # controllers whose modules still parse options ad hoc: strict expected failures, so the
 # list must shrink as each declares its schema
-UNDECLARED = {"nmpc", "nmpc_rti"}
+UNDECLARED: set[str] = set()
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +48,8 @@ def test_pd_defaults_are_the_documented_tuning(eight):
     kp = wn^2, kd = 2 zeta wn."""
     pd = make_controller("pd", eight)
     assert (pd.kp, pd.kd, pd.kp_att, pd.kd_att) == (1.0, 2.0, 100.0, 16.0)
-    assert pd.options == {"wn": 1.0, "zeta": 1.0, "wn_att": 10.0, "zeta_att": 0.8}
+    assert pd.options == {"wn": 1.0, "zeta": 1.0, "wn_att": 10.0, "zeta_att": 0.8, "feedforward": "auto"}
+    assert pd.feedforward == ("none" if eight.scenario.reference_mode == "hover" else "acceleration")
     fast = make_controller("pd", eight, wn="2")  # a CLI string, typed by the schema
     assert fast.kp == 4.0 and isinstance(fast.options["wn"], float)
 

@@ -13,8 +13,10 @@
   (offset U, no reaction) cannot reach the last stage of this plant.
 
 A backend's answer is taken at the first accuracy profile it certifies
-(``QPResult.success``), "high" then "mid"; a backend certifying neither is skipped with its
-status and residuals as the reason. The QPs here are ill-conditioned (the follower's
+(``QPResult.success``), "high" then "mid". The backends that certify neither on a problem
+are listed in ``FAILS`` with the status they end with and the measured reason: each is a
+strict expected failure, so a backend that starts certifying, or fails another way, fails
+the test until the list is updated. The QPs here are ill-conditioned (the follower's
 reduced Hessian has eigenvalues from 1e-2 to 2e5: Q2 + P'R21 P with |P| ~ 1e2 against
 R22's 0.01), so a residual within tolerance does not bound the solution error by it.
 Each answer is compared through a certificate computed from the answer itself,
@@ -42,6 +44,76 @@ BACKENDS = available_backends()
 # measured on the 10-stage follower QP: 37-51 s per solve (and on the team QP it claims
 # "optimal" with a dual residual of 1.1): beyond this file's time budget
 SLOW = {"casadi/superscs": "37-51 s per solve on the 10-stage follower QP (measured)"}
+# the QPs every backend is asked: the team QP and the follower's with and without the
+# incentive, of the time-invariant game (ti) and of the time-varying one (tv)
+PROBLEMS = ("ti-team", "ti-follower", "ti-follower-no-incentive", "tv-team", "tv-follower",
+            "tv-follower-no-incentive")
+# (problem, backend) -> (the status it ends with, what was measured at "mid": residuals
+# primal, dual, gap against mid's 1e-6)
+FAILS: dict[tuple[str, str], tuple[str, str]] = {
+    ("ti-team", "casadi/highs"): ("inaccurate", "primal 1.4e-01, dual 3.0e+01 (SOLVER_RET_UNKNOWN Not Set)"),
+    ("ti-follower-no-incentive", "casadi/highs"): ("inaccurate", "primal 4.6e-01, dual 3.0e+02 (SOLVER_RET_UNKNOWN Not Set)"),
+    ("tv-team", "casadi/highs"): ("optimal", "gap 1.2e-06"),
+    ("tv-follower", "casadi/highs"): ("optimal", "gap 1.2e-06"),
+    ("tv-follower-no-incentive", "casadi/highs"): ("inaccurate", "primal 8.4e-01, dual 5.4e+02 (SOLVER_RET_UNKNOWN Not Set)"),
+    ("ti-team", "casadi/proxqp"): ("optimal", "gap 3.3e-05"),
+    ("ti-follower", "casadi/proxqp"): ("optimal", "gap 1.4e-05"),
+    ("ti-follower-no-incentive", "casadi/proxqp"): ("optimal", "gap 2.2e-05"),
+    ("tv-team", "casadi/proxqp"): ("optimal", "gap 1.1e-06"),
+    ("tv-follower", "casadi/proxqp"): ("optimal", "gap 2.2e-05"),
+    ("tv-follower-no-incentive", "casadi/proxqp"): ("optimal", "gap 1.7e-05"),
+    ("ti-team", "cvxpy/ECOS"): ("optimal", "dual 8.0e-06"),
+    ("ti-follower", "cvxpy/ECOS"): ("optimal", "dual 6.9e-04, gap 7.1e-04"),
+    ("ti-follower-no-incentive", "cvxpy/ECOS"): ("optimal", "dual 2.6e-02, gap 1.5e-02"),
+    ("tv-team", "cvxpy/ECOS"): ("optimal", "dual 8.3e-02, gap 8.0e-01"),
+    ("tv-follower", "cvxpy/ECOS"): ("optimal", "dual 5.1e-01, gap 3.3e+00"),
+    ("tv-follower-no-incentive", "cvxpy/ECOS"): ("optimal", "dual 9.5e-02, gap 6.3e-01"),
+    ("ti-team", "cvxpy/HIGHS"): ("error", "SolverError: Solver 'HIGHS' failed"),
+    ("ti-follower-no-incentive", "cvxpy/HIGHS"): ("error", "SolverError: Solver 'HIGHS' failed"),
+    ("tv-team", "cvxpy/HIGHS"): ("optimal", "gap 1.2e-06"),
+    ("tv-follower", "cvxpy/HIGHS"): ("optimal", "gap 1.2e-06"),
+    ("tv-follower-no-incentive", "cvxpy/HIGHS"): ("error", "SolverError: Solver 'HIGHS' failed"),
+    ("ti-follower", "cvxpy/QPALM"): ("optimal", "gap 3.3e-05"),
+    ("ti-follower-no-incentive", "cvxpy/QPALM"): ("optimal", "gap 1.4e-04"),
+    ("tv-team", "cvxpy/QPALM"): ("optimal", "gap 2.6e-06"),
+    ("tv-follower", "cvxpy/QPALM"): ("optimal", "gap 1.7e-05"),
+    ("tv-follower-no-incentive", "cvxpy/QPALM"): ("optimal", "gap 7.3e-06"),
+    ("ti-team", "qpsolvers/ecos"): ("optimal", "dual 1.9e-04, gap 7.6e-05"),
+    ("ti-follower", "qpsolvers/ecos"): ("optimal", "dual 1.9e-03, gap 2.5e-03"),
+    ("ti-follower-no-incentive", "qpsolvers/ecos"): ("optimal", "dual 2.4e-02, gap 1.4e-02"),
+    ("tv-team", "qpsolvers/ecos"): ("optimal", "dual 6.8e-02, gap 6.5e-01"),
+    ("tv-follower", "qpsolvers/ecos"): ("optimal", "dual 4.4e-01, gap 2.9e+00"),
+    ("tv-follower-no-incentive", "qpsolvers/ecos"): ("optimal", "dual 8.9e-01, gap 6.0e+00"),
+    ("ti-team", "qpsolvers/highs"): ("inaccurate", "primal 6.7e-05 (not found)"),
+    ("ti-follower-no-incentive", "qpsolvers/highs"): ("inaccurate", "primal 4.3e-05, gap 2.0e-05 (not found)"),
+    ("tv-team", "qpsolvers/highs"): ("optimal", "gap 1.2e-06"),
+    ("tv-follower", "qpsolvers/highs"): ("optimal", "gap 1.2e-06"),
+    ("tv-follower-no-incentive", "qpsolvers/highs"): ("inaccurate", "primal 9.6e-05, gap 8.8e-06 (not found)"),
+    ("ti-follower", "qpsolvers/qpalm"): ("optimal", "gap 3.3e-05"),
+    ("ti-follower-no-incentive", "qpsolvers/qpalm"): ("optimal", "gap 1.4e-04"),
+    ("tv-team", "qpsolvers/qpalm"): ("optimal", "gap 2.6e-06"),
+    ("tv-follower", "qpsolvers/qpalm"): ("optimal", "gap 1.7e-05"),
+    ("tv-follower-no-incentive", "qpsolvers/qpalm"): ("optimal", "gap 7.3e-06"),
+}
+
+
+class NotCertified(AssertionError):
+    """The backend certifies neither profile: the expected failure of a ``FAILS`` entry."""
+
+
+def backends(problem: str) -> list:
+    """Every backend as a test parameter for ``problem``: the listed failures strict xfails."""
+    assert problem in PROBLEMS
+    out = []
+    for b in BACKENDS:
+        marks = []
+        if b in SLOW:
+            marks = [pytest.mark.skip(reason=f"{b}: {SLOW[b]}")]
+        elif (problem, b) in FAILS:
+            status, why = FAILS[problem, b]
+            marks = [pytest.mark.xfail(raises=NotCertified, strict=True, reason=f"{b} on {problem}: {status}, {why}")]
+        out.append(pytest.param(b, marks=marks, id=b))
+    return out
 
 
 # --------------------------------------------------------------------------------------
@@ -139,10 +211,18 @@ def _certified(problem, backend):
     return res, None
 
 
-def _skip_reason(backend, res) -> str:
-    return (f"{backend} certifies neither 'high' nor 'mid' here: status {res.status}, primal "
-            f"{res.primal_residual:.1e}, dual {res.dual_residual:.1e}, gap {res.duality_gap:.1e} "
-            f"{res.message[:80]}")
+def _certify(problem, backend, name):
+    """(result, profile) of a certified solve of ``problem`` (``name`` of ``PROBLEMS``);
+    NotCertified when the backend certifies neither profile, with what it measured."""
+    res, prof = _certified(problem, backend)
+    if prof is not None:
+        return res, prof
+    measured = (f"{res.status}, primal {res.primal_residual:.1e}, dual {res.dual_residual:.1e}, gap "
+                f"{res.duality_gap:.1e} at mid ({res.message[:60]})")
+    listed = FAILS.get((name, backend))
+    if listed is not None and listed[0] != str(res.status):
+        raise AssertionError(f"{backend} on {name} ends {res.status}, listed as {listed[0]}: {measured}")
+    raise NotCertified(f"{backend} certifies neither 'high' nor 'mid' on {name}: {measured}")
 
 
 def _rel(a, b) -> float:
@@ -171,12 +251,10 @@ class Certificate:
         return float(np.linalg.norm(grad) / self.lam_min)
 
 
-def _check(lq, U_rec, backend):
-    """Solve ``lq`` with ``backend``; its inputs must agree with ``U_rec`` within the two
-    certificates; returns the backend's inputs, its certificate and the profile."""
-    res, prof = _certified(lq, backend)
-    if prof is None:
-        pytest.skip(_skip_reason(backend, res))
+def _check(lq, U_rec, backend, name):
+    """Solve ``lq`` (problem ``name``) with ``backend``; its inputs must agree with ``U_rec``
+    within the two certificates; returns the backend's inputs, its certificate and the profile."""
+    res, prof = _certify(lq, backend, name)
     cert = Certificate(lq)
     U, X = res.extra["U"], res.extra["X"]
     b = cert.bound(U)
@@ -241,19 +319,17 @@ def test_team_thesis_form():
     assert _rel(printed_F21, t.F21[k]) > 1e-2
 
 
-def _check_team(g, team, backend):
-    if backend in SLOW:
-        pytest.skip(SLOW[backend])
+def _check_team(g, team, backend, name):
     U_rec = np.hstack([team.U1, team.U2])
-    U, b, prof, res = _check(G.team_lq(g), U_rec, backend)
+    U, b, prof, res = _check(G.team_lq(g), U_rec, backend, name)
     assert b <= 1e-3 * np.linalg.norm(U_rec), (backend, prof, b)  # an informative certificate
     assert res.objective == pytest.approx(team.cost1, rel=1e3 * get_profile(prof).tol)
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", backends("ti-team"))
 def test_team_qp_every_backend(backend, ti_game):
     g, team, _ = ti_game
-    _check_team(g, team, backend)
+    _check_team(g, team, backend, "ti-team")
 
 
 # --------------------------------------------------------------------------------------
@@ -295,25 +371,32 @@ def test_best_reply_is_team_recursion(payload, N, seed):
     assert _rel(U2n, team.U2) > 1e-2
 
 
-def _check_follower(g, team, inc, backend):
-    """The follower's QP with the incentive: its solution is u2^t (within the certificates);
-    the same backend without the incentive: a reply certifiably away from u2^t."""
-    if backend in SLOW:
-        pytest.skip(SLOW[backend])
-    _, b, prof, _ = _check(G.follower_lq(g, inc), team.U2, backend)
+def _check_follower(g, team, inc, backend, name):
+    """The follower's QP with the incentive: its solution is u2^t (within the certificates)."""
+    _check(G.follower_lq(g, inc), team.U2, backend, name)
+
+
+def _check_no_incentive(g, team, backend, name):
+    """The follower's QP without the incentive: the backend's reply lies certifiably (10x its
+    certificate) away from u2^t."""
     lq0 = G.follower_lq(g, G.no_incentive(g, team))
-    res0, prof0 = _certified(lq0, backend)
-    if prof0 is not None:
-        U0 = res0.extra["U"]
-        gap = float(np.linalg.norm(U0 - team.U2))
-        assert gap > 10 * (Certificate(lq0).bound(U0) + b), (backend, gap)
-        assert _rel(U0, team.U2) > 1e-2
+    res0, _ = _certify(lq0, backend, name)
+    U0 = res0.extra["U"]
+    gap = float(np.linalg.norm(U0 - team.U2))
+    assert gap > 10 * Certificate(lq0).bound(U0), (backend, gap)
+    assert _rel(U0, team.U2) > 1e-2
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", backends("ti-follower"))
 def test_follower_qp_every_backend(backend, ti_game):
     g, team, inc = ti_game
-    _check_follower(g, team, inc, backend)
+    _check_follower(g, team, inc, backend, "ti-follower")
+
+
+@pytest.mark.parametrize("backend", backends("ti-follower-no-incentive"))
+def test_follower_without_incentive_every_backend(backend, ti_game):
+    g, team, _ = ti_game
+    _check_no_incentive(g, team, backend, "ti-follower-no-incentive")
 
 
 @pytest.mark.parametrize("N", [1, 2, 10, 40])
@@ -327,7 +410,7 @@ def test_follower_qp_horizons(payload, N, seed):
     inc = G.design_incentive(g, team)
     lq = G.follower_lq(g, inc)
     backend = "clarabel" if "clarabel" in BACKENDS else BACKENDS[0]
-    U, b, prof, res = _check(lq, team.U2, backend)
+    U, b, prof, res = _check(lq, team.U2, backend, "ti-follower")
     assert _rel(U, team.U2) < 1e-6
     assert res.objective == pytest.approx(g.cost2(team.X, team.U1, team.U2), rel=1e-8)
 
@@ -362,11 +445,22 @@ def test_time_varying_recursion(tv_game):
     assert _rel(U2n, team.U2) > 1e-2
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
-def test_time_varying_every_backend(backend, tv_game):
+@pytest.mark.parametrize("backend", backends("tv-team"))
+def test_time_varying_team_every_backend(backend, tv_game):
+    g, team, _ = tv_game
+    _check_team(g, team, backend, "tv-team")
+
+
+@pytest.mark.parametrize("backend", backends("tv-follower"))
+def test_time_varying_follower_every_backend(backend, tv_game):
     g, team, inc = tv_game
-    _check_team(g, team, backend)
-    _check_follower(g, team, inc, backend)
+    _check_follower(g, team, inc, backend, "tv-follower")
+
+
+@pytest.mark.parametrize("backend", backends("tv-follower-no-incentive"))
+def test_time_varying_follower_without_incentive_every_backend(backend, tv_game):
+    g, team, _ = tv_game
+    _check_no_incentive(g, team, backend, "tv-follower-no-incentive")
 
 
 # --------------------------------------------------------------------------------------

@@ -1,5 +1,7 @@
 """ILQR (thesis section 4.3): monotone cost, convergence to the direct NLP optimum, LQR as
-iteration 1's nominal, backend independence, failure recording; planner mode."""
+iteration 1's nominal, backend independence (the riccati iterates through every QP backend
+that certifies the LQ subproblems; the others are strict expected failures with their
+measured reason), failure recording; planner mode."""
 import casadi as ca
 import numpy as np
 import pytest
@@ -14,6 +16,8 @@ from solvers.backends import Backend, RawSolution
 from solvers.types import Status
 
 K0, N = 200, 50  # a short window of the eight, one quad
+# 30 samples of ILQR: the offline plan's length (ilqr, pd_planner), the receding horizon (ilqr_rh)
+LENGTH_30 = {"ilqr": {"plan_steps": 30}, "pd_planner": {"plan_steps": 30}, "ilqr_rh": {"horizon": 30}}
 
 
 @pytest.fixture(scope="module")
@@ -95,17 +99,57 @@ def test_zero_iterations_is_the_lqr_controller_on_the_plant(inst):
     np.testing.assert_allclose(ilqr.u_cmd, lqr.u_cmd, atol=1e-9)
 
 
-@pytest.mark.parametrize("backend, settings", [("qpsolvers/clarabel", "high"), ("osqp", "mid")])
-def test_backends_give_the_same_iterates(inst, window, backend, settings):
-    """The LQ subproblem through a QP backend gives the riccati iterates, to the profile's tol."""
-    if backend not in solvers.available_backends():
-        pytest.skip(f"{backend} is not installed")
+QP_BACKENDS = [b for b in solvers.available_backends() if b != "riccati"]
+# backend -> (the status of its first uncertified solve, what was measured at "mid": residuals
+# primal, dual, gap against mid's 1e-6): the ILQR stops at that solve ("solve_failed")
+FAILS: dict[str, tuple[str, str]] = {
+    "cvxpy/ECOS": ("optimal", "dual 3.2e-05, gap 5.7e-06"),
+    "qpsolvers/ecos": ("optimal", "dual 1.8e-04, gap 1.1e-05"),
+    "cvxpy/HIGHS": ("optimal", "gap 1.6e-06"),
+    "qpsolvers/highs": ("optimal", "gap 1.6e-06"),
+    "casadi/highs": ("optimal", "gap 1.6e-06"),
+    "cvxpy/QPALM": ("optimal", "gap 5.2e-04"),
+    "qpsolvers/qpalm": ("optimal", "gap 5.2e-04"),
+    "casadi/proxqp": ("optimal", "gap 8.3e-04"),
+    "casadi/superscs": ("optimal", "dual 2.7e-04, gap 3.0e-05"),
+}
+
+
+class NotCertified(AssertionError):
+    """An LQ subproblem the backend does not certify: the expected failure of a ``FAILS`` entry."""
+
+
+def _backend_params():
+    """Every QP backend (all run: the slowest, casadi/superscs, takes 8 s here at "mid");
+    the listed failures are strict expected failures."""
+    def marks(b):
+        if b not in FAILS:
+            return []
+        return [pytest.mark.xfail(raises=NotCertified, strict=True, reason=f"{b}: {FAILS[b][0]}, {FAILS[b][1]}")]
+
+    return [pytest.param(b, marks=marks(b), id=b) for b in QP_BACKENDS]
+
+
+@pytest.mark.parametrize("backend", _backend_params())
+def test_every_qp_backend_gives_the_riccati_iterates(inst, window, backend):
+    """The LQ subproblem through every QP backend that certifies it at "mid" (the suite's
+    MPC profile) gives the riccati iterates, to mid's tol; a backend that does not is a
+    listed expected failure."""
     x0, X_ref, U_ref = window
-    ref = make_ilqr(inst, "riccati", settings, {}).solve(x0, X_ref, U_ref, iterations=3, tol=0.0)
+    settings = "mid"
     sol = make_ilqr(inst, backend, settings, {}).solve(x0, X_ref, U_ref, iterations=3, tol=0.0)
+    bad = [r for r in sol.results if not r.success(settings)]
+    if bad or len(sol.results) != 3:
+        r = bad[0] if bad else sol.history[-1].result
+        measured = (f"{r.status}, primal {r.primal_residual:.1e}, dual {r.dual_residual:.1e}, gap "
+                    f"{r.duality_gap:.1e} ({r.message[:60]}); stop: {sol.stop_reason}")
+        listed = FAILS.get(backend)
+        if listed is not None and listed[0] != str(r.status):
+            raise AssertionError(f"{backend} ends {r.status}, listed as {listed[0]}: {measured}")
+        raise NotCertified(f"{backend} does not certify the ILQR subproblems at 'mid': {measured}")
+    ref = make_ilqr(inst, "riccati", settings, {}).solve(x0, X_ref, U_ref, iterations=3, tol=0.0)
     assert [h.status for h in sol.history] == [h.status for h in ref.history]
-    assert len(sol.results) == 3
-    assert all(r.backend == backend and r.success() for r in sol.results)
+    assert all(r.backend == backend for r in sol.results)
     tol = solvers.get_profile(settings).tol
     np.testing.assert_allclose(sol.costs, ref.costs, rtol=tol)
     np.testing.assert_allclose(sol.U, ref.U, rtol=0, atol=tol * np.abs(ref.U).max())
@@ -151,18 +195,18 @@ def test_failing_backend_is_recorded_not_raised(inst, window, broken_backends):
 
     # and through the closed loop: the run completes and counts the failure at step 0
     for name in ("ilqr", "ilqr_rh", "pd_planner"):
-        ctl = make_controller(name, inst, backend="test/crash", horizon=30)
+        ctl = make_controller(name, inst, backend="test/crash", **LENGTH_30[name])
         trace = simulate(inst, ctl, n_steps=30)
         m = run_metrics(inst, trace)
         assert trace.status == "completed", name
         assert m["n_failures"] >= 1 and m["failure_statuses"].startswith("error"), name
     with pytest.raises(ValueError, match="not available"):
-        make_controller("ilqr", inst, backend="no-such-backend", horizon=30)
+        make_controller("ilqr", inst, backend="no-such-backend", plan_steps=30)
 
 
 @pytest.mark.parametrize("name", ["ilqr", "ilqr_rh", "pd_planner"])
 def test_nan_state_raises_a_clear_error(inst, name):
-    ctl = make_controller(name, inst, horizon=30)
+    ctl = make_controller(name, inst, **LENGTH_30[name])
     x = inst.x0.copy()
     x[inst.system.x_index("beta1")] = np.nan
     with pytest.raises(ValueError, match="non-finite state.*beta1"):
@@ -172,14 +216,14 @@ def test_nan_state_raises_a_clear_error(inst, name):
 
 
 def test_offline_controller_reports_the_plan_at_step_zero(inst):
-    ctl = make_controller("ilqr", inst, horizon=80, iterations=2)
+    ctl = make_controller("ilqr", inst, plan_steps=80, iterations=2)
     out0, out1 = ctl(0, inst.x0), ctl(1, inst.x0)
     assert len(out0.results) == 2 and out1.results == []
     assert [h["iteration"] for h in out0.info["ilqr"]] == [0, 1, 2]
-    with pytest.raises(ValueError, match="unknown ILQR option"):
+    with pytest.raises(ValueError, match=r"unknown options \['iteratons'\]"):
         make_controller("ilqr", inst, iteratons=3)
-    with pytest.raises(ValueError, match="terminal must be"):
-        make_controller("ilqr", inst, horizon=20, terminal="dare")
+    with pytest.raises(ValueError, match="terminal='dare' is not accepted"):
+        make_controller("ilqr", inst, plan_steps=20, terminal="dare")
     np.testing.assert_array_equal(make_ilqr(inst, "riccati", "default", {"terminal": "lqr"}).Qf,
                                   make_controller("lqr", inst).P)
 
@@ -201,7 +245,7 @@ def test_receding_horizon_tracks_and_warm_starts(inst):
 
 def test_planner_tracks_the_ilqr_plan(inst):
     pd = make_controller("pd", inst)
-    pp = make_controller("pd_planner", inst, horizon=100, iterations=2)
+    pp = make_controller("pd_planner", inst, plan_steps=100, iterations=2)
     plan = pp.plan
     s = inst.system
     np.testing.assert_allclose(pp._pos[:, 0], [s.positions(x)[1][0] for x in plan.X])

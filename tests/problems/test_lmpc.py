@@ -62,25 +62,62 @@ def saturated_start():
 
 
 QP_BACKENDS = [b for b in solvers.available_backends() if b != "riccati"]
+TIME_LIMIT = 60.0  # s per solve (hard: isolated): far above every solve here, so no verdict depends on the load
+# measured here on this QP (N = 20): 9.4 s per solve (the others: at most 2 s); beyond this file's budget
+SLOW = {"casadi/superscs": "9.4 s per solve on this QP (measured; it then fails verification: dual 7.4e-05)"}
+# backend -> (the status it ends with, what was measured at "mid": residuals primal, dual,
+# gap against mid's 1e-6, or the solver's message): the controller rejects its solve
+FAILS: dict[str, tuple[str, str]] = {
+    "cvxpy/ECOS": ("optimal", "dual 7.5e-04, gap 3.8e-03"),
+    "qpsolvers/ecos": ("optimal", "dual 3.7e-04, gap 2.2e-03"),
+    "cvxpy/HIGHS": ("optimal", "gap 1.0e-04"),
+    "qpsolvers/highs": ("optimal", "gap 1.0e-04"),
+    "casadi/highs": ("optimal", "gap 1.0e-04"),
+    "cvxpy/PROXQP": ("optimal", "gap 1.2e-06"),
+    "cvxpy/QPALM": ("optimal", "gap 1.1e-03"),
+    "qpsolvers/qpalm": ("optimal", "gap 1.1e-03"),
+    "casadi/qrqp": ("inaccurate", "SOLVER_RET_UNKNOWN: failed to calculate search direction"),
+}
+
+class NotCertified(AssertionError):
+    """The controller rejected the backend's solve (a fallback): the expected failure of a
+    ``FAILS`` entry."""
 
 
-@pytest.mark.parametrize("backend", QP_BACKENDS)
+def _backend_params():
+    out = []
+    for b in QP_BACKENDS:
+        marks = []
+        if b in SLOW:
+            marks = [pytest.mark.skip(reason=f"{b}: {SLOW[b]}")]
+        elif b in FAILS:
+            marks = [pytest.mark.xfail(raises=NotCertified, strict=True, reason=f"{b}: {FAILS[b][0]}, {FAILS[b][1]}")]
+        out.append(pytest.param(b, marks=marks, id=b))
+    return out
+
+
+@pytest.mark.parametrize("backend", _backend_params())
 def test_every_backend_agrees_on_the_first_input(saturated_start, backend):
+    """A solve the controller applies is verified at "mid" and reproduces the reference input;
+    a solve it rejects (a fallback) is a failure of the backend, never a pass or a skip."""
     inst, u_ref = saturated_start
     ctl = make_controller("lmpc", inst, backend=backend, settings="mid", N=20, state_bounds=False,
-                          time_limit=5.0, isolate=True)
+                          time_limit=TIME_LIMIT, isolate=True)
     try:
         out = ctl(0, inst.x0)
     finally:
         ctl.close()
     res = out.result
-    if res.status is not Status.OPTIMAL:  # honest failures (time limit, inaccurate) are not answers
-        assert out.info["fallback"] or res.status is Status.INACCURATE
-        pytest.skip(f"{backend}: {res.status} ({res.message[:80]})")
+    if out.info["fallback"]:
+        measured = (f"{res.status}; residuals {res.primal_residual:.1e} {res.dual_residual:.1e} "
+                    f"{res.duality_gap:.1e}; {out.info['message'][:80]}")
+        listed = FAILS.get(backend)
+        if listed is not None and listed[0] != str(res.status):
+            raise AssertionError(f"{backend} ends {res.status}, listed as {listed[0]}: {measured}")
+        raise NotCertified(f"{backend}: the controller fell back ({out.info['fallback']}): {measured}")
+    assert res.success("mid"), f"{backend}: an applied solve must be verified ({res.status})"
     err = float(np.max(np.abs(out.u - u_ref)))
-    # a solve that meets the mid profile (1e-6) must reproduce the input closely; one that
-    # only claims optimality (residuals above the profile) within 1e-3 N (N m)
-    assert err <= (1e-5 if res.success("mid") else 1e-3), f"{backend}: |du0| = {err:.2e}"
+    assert err <= 1e-5, f"{backend}: |du0| = {err:.2e}"  # mid's 1e-6 residuals: the input within 1e-5
 
 
 def test_closed_loop_limits_hold_and_state_bounds_break_only_by_slack():
@@ -129,7 +166,7 @@ def test_failed_solves_fall_back_and_are_recorded():
     solvers.register("test/flaky-osqp", Flaky, replace=True)
     try:
         inst = get_scenario("t5.1-eight").build()
-        ctl = make_controller("lmpc", inst, backend="test/flaky-osqp", N=20)
+        ctl = make_controller("lmpc", inst, backend="test/flaky-osqp", settings="mid", N=20)
         trace = simulate(inst, ctl, n_steps=8)
     finally:
         solvers.unregister("test/flaky-osqp")
@@ -144,7 +181,7 @@ def test_failed_solves_fall_back_and_are_recorded():
 
 def test_fallback_uses_the_shifted_plan():
     inst = get_scenario("t5.1-eight").build()
-    ctl = make_controller("lmpc", inst, backend="osqp", N=20)
+    ctl = make_controller("lmpc", inst, backend="osqp", settings="mid", N=20)
     out0 = ctl(0, inst.x0)
     X, U = ctl._plan
     ctl.session.close()  # every later solve now fails (closed session)
@@ -184,7 +221,7 @@ def test_ltv_mpc_along_a_hover_reference_matches_lmpc():
     inst = get_scenario("t5.1-eight").build()
     traces = {}
     for name in ("ltv_mpc", "lmpc"):
-        ctl = make_controller(name, inst, backend="osqp", N=40)
+        ctl = make_controller(name, inst, backend="osqp", settings="mid", N=40)
         traces[name] = simulate(inst, ctl, n_steps=40)
         m = run_metrics(inst, traces[name])
         assert traces[name].status == "completed" and m["n_failures"] == 0

@@ -1,0 +1,68 @@
+"""pytest-benchmark: the NMPC's per-stage model derivatives and its real-time-iteration step,
+two quads, N = 50 (t5.2-spiral). Group ``nmpc-stage/two``: one mapped evaluation of the
+discrete map's Jacobian over the 50 stages (divide by 50 for per stage) for each
+formulation (CasADi's AD of RK4(solve(M, r)), the pre-move model; the variational RK4 with
+the LDL mass-matrix solve, the suite's model) in the virtual machine and compiled; group
+``nmpc-rti/two``: one RTI step (linearisation + QP) per QP plugin. The first run of the
+compiled cases builds the stage library (tens of seconds; cached on disk after)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+N = 50
+
+
+@pytest.fixture(scope="module")
+def spiral():
+    from problems.scenarios import get_scenario
+
+    return get_scenario("t5.2-spiral").build()
+
+
+def _points(inst):
+    rng = np.random.default_rng(0)
+    x_eq, u_eq = inst.trim
+    X = x_eq[:, None] + 0.05 * rng.standard_normal((len(x_eq), N))
+    U = u_eq[:, None] + 0.1 * rng.standard_normal((len(u_eq), N))
+    return X, U
+
+
+@pytest.mark.parametrize("formulation", ["ad-rk4-solve-vm", "variational-ldl-vm", "variational-ldl-compiled"])
+def test_stage_jacobian(benchmark, spiral, formulation):
+    import casadi as ca
+
+    from problems.discrete import DiscreteModel
+    from problems.nmpc_problem import prediction_model
+    from solvers.nlp.ocp import MultipleShootingOCP
+
+    if formulation == "ad-rk4-solve-vm":
+        F = DiscreteModel(spiral.system, spiral.dt, 1).F
+        x, u = ca.SX.sym("x", F.size1_in(0)), ca.SX.sym("u", F.size1_in(1))
+        xn = F(x, u)
+        fn = ca.Function("J", [x, u], [xn, ca.jacobian(xn, ca.vertcat(x, u))])
+    else:
+        model = prediction_model(spiral.system, spiral.dt)
+        compiled = "first-order" if formulation.endswith("compiled") else "none"
+        ocp = MultipleShootingOCP(model, N, spiral.Q, spiral.R, spiral.Qf, compiled=compiled)
+        fn = ocp._library("jac")["F_jac"]
+    mapped = fn.map(N)
+    X, U = _points(spiral)
+    mapped(X, U)
+    benchmark.group = "nmpc-stage/two"
+    benchmark.extra_info.update(stages=N, nodes=int(fn.n_nodes()) if fn.is_a("SXFunction") else None)
+    benchmark.pedantic(mapped, args=(X, U), rounds=20, iterations=1, warmup_rounds=1)
+
+
+@pytest.mark.parametrize("qp", ["hpipm", "piqp"])
+def test_rti_step(benchmark, spiral, qp):
+    from problems.controllers import make_controller
+    from solvers.nlp.casadi_nlp import NLPWarmStart
+
+    ctl = make_controller("nmpc_rti", spiral, backend=f"casadi/sqpmethod+{qp}")
+    Xr, Ur = spiral.ref_window(0, N + 1)
+    problem = ctl.ocp.problem(spiral.x0, Xr, Ur[:N])
+    start = ctl.session.initial_plan(problem)
+    warm = NLPWarmStart(start.x, start.y, start.z_box)
+    benchmark.group = "nmpc-rti/two"
+    benchmark.pedantic(ctl.session.rti_step, args=(problem, warm), rounds=5, iterations=1, warmup_rounds=1)

@@ -1,0 +1,84 @@
+"""``acados/hpipm``, the linear MPC through acados: the LQ problem solved as an acados OCP
+equals Clarabel on the sparse QP of the same problem (primal, LQ cost), and its
+multipliers mapped to the sparse form pass the session's KKT verification."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from acados_cases import INST, SKIP_REASON, constrained_lq
+from problems.lq_tracking import LQTracking
+from problems.scenarios import get_scenario
+from solvers.backends import Session
+from solvers.backends.clarabel_native import ClarabelBackend
+from solvers.types import Status, get_profile
+
+pytestmark = pytest.mark.skipif(INST is None, reason=SKIP_REASON)
+
+
+def session(profile: str = "mid") -> Session:
+    from solvers.acados.lq_backend import AcadosLQBackend
+
+    return Session("acados/hpipm", AcadosLQBackend, get_profile(profile), None)
+
+
+def reference(lq):
+    with Session("clarabel", ClarabelBackend, get_profile("high"), None) as s:
+        res = s.solve(lq.compile("sparse"))
+    assert res.success("high")
+    return res
+
+
+def assert_same(res, ref, *, atol=1e-5):
+    assert res.status is Status.OPTIMAL and res.success("mid"), res.message
+    np.testing.assert_allclose(res.x, ref.x, atol=atol * max(1.0, float(np.abs(ref.x).max())))
+    assert abs(res.objective - ref.objective) <= 1e-6 * max(1.0, abs(ref.objective))
+
+
+def test_acados_lmpc_equals_clarabel_on_the_lmpc_qp():
+    """The LMPC QP of t5.1-spiral (two quads, N = 10) from its start: rotor rows active,
+    state bounds soft."""
+    inst = get_scenario("t5.1-spiral").build()
+    ocp = LQTracking(inst, 10)
+    lq = ocp.lq_at(0, inst.x0)
+    ref = reference(lq)
+    assert ocp.active_constraints(ref.extra["X"] + ocp.x_trim, ref.extra["U"] + ocp.u_trim)["input"] > 0
+    with session() as s:
+        res = s.solve(lq)
+        assert_same(res, ref)
+        np.testing.assert_allclose(res.extra["U"], ref.extra["U"], atol=1e-4)
+        lq2 = ocp.lq_at(7, inst.x0 + 0.05)  # a later step: only x0 and the references change
+        res2 = s.solve(lq2)
+    assert res2.extra["update"] == "vectors"
+    assert_same(res2, reference(lq2))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_acados_lq_equals_clarabel_on_a_generic_lq(seed):
+    """Time-varying dynamics, input and state bounds (hard and soft), one-sided rows (hard
+    and soft, one missing at one stage) and a two-sided row from a negated pair; then new
+    stage matrices of the same structure, then new parameters only."""
+    lq = constrained_lq(seed)
+    lq2 = dataclasses.replace(lq, Q=2.0 * lq.Q, R=0.5 * lq.R)
+    lq3 = dataclasses.replace(lq2, q=-lq2.q, A=lq2.A[::-1].copy())
+    refs = [reference(p) for p in (lq, lq2, lq3)]
+    assert lq.compile("sparse").slacks(refs[0].x).max() > 1e-6  # the soft bound is violated
+    with session() as s:
+        results = [s.solve(p) for p in (lq, lq2, lq3)]
+    assert [r.extra["update"] for r in results] == ["setup", "values", "vectors"]
+    for res, ref in zip(results, refs):
+        assert_same(res, ref)
+        assert res.z is not None and np.abs(res.z).max() > 1e-3  # rows active
+
+
+def test_move_blocking_and_unrepresentable_costs_are_refused_with_a_reason():
+    lq = constrained_lq(0)
+    with session() as s:
+        res = s.solve(dataclasses.replace(lq, blocks=[4, 4]))
+        assert res.status is Status.ERROR and "blocking" in res.message
+        Q = lq.Q.copy()
+        Q[2] = np.diag([1.0, 1.0, 1.0, 1.0, 0.0])  # q_2 has a component Q_2 cannot produce
+        res = s.solve(dataclasses.replace(lq, Q=Q))
+        assert res.status is Status.ERROR and "range" in res.message
