@@ -26,7 +26,7 @@ G rows ``z >= 0``, box multipliers ``z_box`` positive on an upper bound), so the
 judges it with the same residuals as every QP backend on the sparse QP it compiles after
 the clock has stopped. Move blocking is refused (it couples stages). Tolerances as for
 ``hpipm`` (``solvers.backends.hpipm_ocp.hpipm_options``): the residuals a decade and the
-complementarity two decades below the profile's tolerance.
+complementarity low enough for the session's summed duality gap (``_set_options``).
 """
 from __future__ import annotations
 
@@ -258,21 +258,29 @@ class AcadosLQBackend(Backend):
         return "values" if same_struct else "setup"
 
     def _set_options(self, form: _Form) -> None:
+        """HPIPM's tolerances at the profile (module docstring). The complementarity: HPIPM
+        bounds each pair, the session's duality gap sums them (qpsolvers' definition), so
+        each pair gets tol / (10 m), m the pairs (sides and slack bounds) of the horizon,
+        and at most tol / 100 (measured on t5.2-spiral's LMPC, N = 50, 1500 steps, default
+        profile: 32 steps' gaps over its 1e-3 with tol / 100 alone, 10 with tol / 1000, 2
+        with this; median HPIPM iterations 6 and solver time the same for all three)."""
         p = self.profile
         tol = p.tol if p.eps_abs is None else p.eps_abs
+        pairs = sum(form.lam_size(k) for k in range(form.N + 1)) // 2
+        comp = max(min(tol / 100, tol / (10 * pairs)), COMP_FLOOR if form.absent else 0.0)
         for field, value in (("qp_tol_stat", tol / 10), ("qp_tol_eq", tol / 10), ("qp_tol_ineq", tol / 10),
-                             ("qp_tol_comp", max(tol / 100, COMP_FLOOR if form.absent else 0.0)),
-                             ("qp_iter_max", p.max_iter or 100)):
+                             ("qp_tol_comp", comp), ("qp_iter_max", p.max_iter or 100)):
             self._h.option(field, value)
 
     def _set_data(self, lq: Any) -> None:
         """Weights, bounds, rows and slack penalties (per structure and value change)."""
         h, f, N, nx, nu = self._h, self._form, lq.N, lq.nx, lq.nu
         Z = np.zeros((nx, nu))
-        self._W = [np.block([[lq.Q[k], Z], [Z.T, lq.R[k]]]) for k in range(N)] + [lq.Q[N]]
-        self._Wpinv = [np.linalg.pinv(W) for W in self._W]
+        W = np.stack([np.block([[lq.Q[k], Z], [Z.T, lq.R[k]]]) for k in range(N)])
+        WN = lq.Q[N]
+        self._W, self._Wpinv = (W, WN), (np.linalg.pinv(W), np.linalg.pinv(WN))
         for k in range(N + 1):
-            h.cost(k, b"W", column_major(self._W[k]))
+            h.cost(k, b"W", column_major(W[k] if k < N else WN))
         ulb, uub = _sided(lq.u_lb, -1, (N, nu)), _sided(lq.u_ub, 1, (N, nu))
         xlb, xub = _sided(lq.x_lb, -1, (N, nx)), _sided(lq.x_ub, 1, (N, nx))
         r = f.rows
@@ -306,16 +314,19 @@ class AcadosLQBackend(Backend):
 
     def _set_vectors(self, lq: Any) -> None:
         """x0, the references for q, r, and the dynamics' parameters (when they changed)."""
-        h, N = self._h, lq.N
-        for k in range(N + 1):
-            g = np.concatenate([lq.q[k], lq.r[k]]) if k < N else lq.q[N]
-            yref = -self._Wpinv[k] @ g
-            res = (self._W[k] @ yref + g)[lq.nx if k == 0 else 0:]  # x_0 is fixed: its term is a constant
-            if np.max(np.abs(res), initial=0.0) > 1e-9 * max(1.0, float(np.max(np.abs(g)))):
-                raise ValueError(f"acados/hpipm: the linear cost [q_{k}; r_{k}] is not in the range of "
-                                 f"blkdiag(Q_{k}, R_{k}), which acados' least-squares cost needs; use "
-                                 "hpipm or a QP backend for this problem")
-            h.cost(k, b"yref", np.ascontiguousarray(yref))
+        h, N, nx = self._h, lq.N, lq.nx
+        (W, WN), (Wp, WNp) = self._W, self._Wpinv
+        g = np.concatenate([lq.q[:N], lq.r], axis=1)
+        y, yN = -np.einsum("kij,kj->ki", Wp, g), -WNp @ lq.q[N]
+        res = np.einsum("kij,kj->ki", W, y) + g
+        res[0, :nx] = 0.0  # x_0 is fixed: its cost term is a constant
+        res = max(float(np.max(np.abs(res))), float(np.max(np.abs(WN @ yN + lq.q[N]))))
+        if res > 1e-9 * max(1.0, float(np.max(np.abs(g))), float(np.max(np.abs(lq.q[N])))):
+            k = int(np.argmax(np.abs(np.einsum("kij,kj->ki", W, y) + g)[1:].max(axis=1))) + 1
+            raise ValueError(f"acados/hpipm: a linear cost term [q_k; r_k] (e.g. k = {k}) is not in the range "
+                             "of blkdiag(Q_k, R_k), which acados' least-squares cost needs; use hpipm or a QP "
+                             "backend for this problem")
+        h.cost_stages(b"yref", np.concatenate([y.ravel(), yN]), [nx + lq.nu] * N + [nx])
         x0 = np.ascontiguousarray(lq.x0, float)
         h.constraint(0, b"lbx", x0)
         h.constraint(0, b"ubx", x0)

@@ -250,8 +250,7 @@ class AcadosNLPBackend:
     # ------------------------------------------------------------------ setup
     def structure(self, ocp: MultipleShootingOCP) -> dict:
         """What the generated solver depends on (its cache key): no weights, bounds or references."""
-        lay = _Layout.of(ocp)
-        N = ocp.N
+        lay, N = _Layout.of(ocp), ocp.N
         return {"kind": "nlp", "model": ocp.model.key, "nx": ocp.nx, "nu": ocp.nu, "N": N, "ng": len(ocp.G),
                 "idxbx": lay.ib, "idxsbx": lay.pos_soft, "nlp_solver": NLP_SOLVERS[self.kind],
                 "qp_solver": NLP_QP[self.qp], "cond_N": int(self.cond_N or N), "hessian": "GAUSS_NEWTON"}
@@ -267,7 +266,7 @@ class AcadosNLPBackend:
         self._h = h = Handle(solver)
         self._ocp, self._lay = ocp, _Layout.of(ocp)
         self._set_data(ocp)
-        floor = COMP_FLOOR if _Layout.of(ocp).absent else 0.0
+        floor = COMP_FLOOR if self._lay.absent else 0.0
         opts: dict[str, Any] = {}
         if self.kind == "sqp":  # before the QP's: acados' NLP tolerance setters set the QP's too
             opts.update(tol_stat=self.tol, tol_eq=self.tol, tol_ineq=self.tol, tol_comp=max(self.tol, floor),
@@ -298,7 +297,7 @@ class AcadosNLPBackend:
 
     def _set_data(self, ocp: MultipleShootingOCP) -> None:
         """Weights, input rows, state bounds and slack penalties (constant per OCP)."""
-        h, lay, N = self._h, _Layout.of(ocp), ocp.N
+        h, lay, N = self._h, self._lay, ocp.N
         W = column_major(np.block([[ocp.Q, np.zeros((ocp.nx, ocp.nu))], [np.zeros((ocp.nu, ocp.nx)), ocp.R]]))
         D, lg, ug = column_major(ocp.G), np.ascontiguousarray(lay.lg), np.ascontiguousarray(lay.ug)
         lbx, ubx = np.ascontiguousarray(lay.lbx), np.ascontiguousarray(lay.ubx)
