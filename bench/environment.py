@@ -13,6 +13,7 @@ import socket
 import sys
 import time
 from importlib import metadata
+from solvers.nlp.codegen import cpu_model
 
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "VECLIB_MAXIMUM_THREADS",
                "NUMEXPR_NUM_THREADS", "OPENBLAS_CORETYPE", "MKL_DEBUG_CPU_TYPE")
@@ -23,23 +24,6 @@ PACKAGES = ("cablebench", "numpy", "scipy", "casadi", "cvxpy", "qpsolvers", "osq
             "acados_template", "tinympc", "cvxpygen", "mosek", "gurobipy", "cvxopt", "kvxopt", "qpax",
             "jaxopt", "sip-python", "pandas", "matplotlib", "dask", "distributed", "threadpoolctl",
             "pyarrow", "pytest-benchmark")
-
-
-def cpu_model() -> str:
-    """The CPU's marketing name (``/proc/cpuinfo`` on Linux, py-cpuinfo or platform elsewhere)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.lower().startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    try:
-        import cpuinfo  # py-cpuinfo, optional
-
-        return str(cpuinfo.get_cpu_info().get("brand_raw", ""))
-    except Exception:
-        return platform.processor() or platform.machine()
 
 
 def _blas() -> dict:

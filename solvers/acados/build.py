@@ -48,6 +48,7 @@ from typing import Any, Callable, Iterator, Sequence
 import casadi as ca
 import numpy as np
 
+from ..nlp.codegen import cpu_model
 from . import install
 
 __all__ = ["Build", "CFLAGS", "COMP_FLOOR", "INF", "Handle", "StageBuffers", "solver", "solver_key", "solvers_dir",
@@ -87,17 +88,6 @@ def solvers_dir() -> Path:
     return install.cache_root() / "solvers"
 
 
-def _cpu() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.lower().startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 @functools.cache
 def _compiler() -> str:
     cc = os.environ.get("CC") or "cc"
@@ -112,7 +102,7 @@ def solver_key(structure: dict) -> str:
     """The cache key of a solver: a hash of its structure and of everything its build
     depends on besides (versions, compiler, flags, CPU)."""
     what = {"structure": structure, "format": FORMAT, "acados": install.VERSION, "casadi": ca.__version__,
-            "cc": _compiler(), "flags": CFLAGS, "cpu": _cpu(), "machine": platform.machine()}
+            "cc": _compiler(), "flags": CFLAGS, "cpu": cpu_model(), "machine": platform.machine()}
     return hashlib.sha256(json.dumps(what, sort_keys=True, default=_plain).encode()).hexdigest()[:20]
 
 

@@ -69,7 +69,9 @@ def cache_dir() -> Path:
     return Path(root) / "casadi"
 
 
-def _cpu() -> str:
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo`` on Linux, else py-cpuinfo if installed, else
+    platform): it keys compiled code (``-march=native``) and the environment record."""
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:
@@ -77,7 +79,12 @@ def _cpu() -> str:
                     return line.split(":", 1)[1].strip()
     except OSError:
         pass
-    return platform.processor() or platform.machine()
+    try:
+        import cpuinfo  # py-cpuinfo, optional
+
+        return str(cpuinfo.get_cpu_info().get("brand_raw", "")) or platform.machine()
+    except Exception:
+        return platform.processor() or platform.machine()
 
 
 def compiler() -> tuple[str | None, str, str]:
@@ -159,7 +166,7 @@ def compile_functions(name: str, fns: Sequence[ca.Function], *, flags: Sequence[
             src = _generate(name, fns, Path(tmp))
             text = src.read_text()
             key = hashlib.sha256("\n".join([text, cc, version, " ".join(flags), ca.__version__,
-                                            platform.machine(), _cpu()]).encode()).hexdigest()[:16]
+                                            platform.machine(), cpu_model()]).encode()).hexdigest()[:16]
             so = root / f"{name}_{key}.so"
             built = False
             if not so.exists():
