@@ -167,7 +167,13 @@ def _flat(lists) -> list | None:
 
 
 def _specs(args):
+    from bench.runner import load_plugins
     from bench.suites import build_specs
+
+    try:  # plugins register backends: load them before --backend is validated
+        load_plugins()
+    except RuntimeError as exc:
+        raise UsageError(f"{exc}; fix or unset the variable") from exc
 
     return build_specs(args.suite, scenario=args.scenario, controller=args.controller, backend=args.backend,
                        settings=args.settings, horizon=_flat(args.horizon), seeds=_flat(args.seed),
@@ -227,11 +233,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.time_limit is not None:  # overrides the suites' per-run limits; 0: none
         specs = [dataclasses.replace(s, time_limit=args.time_limit or None) for s in specs]
     limits = sorted({s.time_limit for s in specs if s.time_limit is not None})
-    isolate = args.isolate if args.isolate is not None else bool(limits)
+    # every run in a worker process unless asked not to: a crashing backend never ends a sweep
+    isolate = args.isolate if args.isolate is not None else True
     named = args.suite or (None if (args.scenario or args.controller) else "default")
     skip_after = args.skip_after_timeouts if args.skip_after_timeouts is not None else skip_after_timeouts(named)
     print(f"cablebench run: {len(specs)} runs -> {out} (executor {args.executor}"
           + (" in an isolated worker process" if isolate and args.executor == "serial" else "")
+          + (" in this process: a crash ends the sweep" if not isolate and args.executor == "serial" else "")
           + (f", time limit {' / '.join(f'{v:g}' for v in limits)} s per run" if limits else "") + ")",
           file=sys.stderr)
     res = run_sweep(specs, out, executor=args.executor, workers=args.workers, scheduler=args.scheduler,
@@ -278,7 +286,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    from bench.check import DEFAULT_BASELINE, check_run, update_baseline
+    from bench.check import DEFAULT_BASELINE, CheckUsageError, check_run, update_baseline
 
     run_dir = Path(args.dir) if args.dir else RUNS_DIR / "baseline"
     baseline = Path(args.baseline) if args.baseline else repo_results() / "baselines" / DEFAULT_BASELINE
@@ -291,9 +299,12 @@ def cmd_check(args: argparse.Namespace) -> int:
     if not baseline.is_file():
         raise UsageError(f"--baseline {baseline}: no such file; accepted: a baseline CSV (create one with "
                          f"`cablebench check {run_dir} --update --baseline {baseline}`)")
-    report = check_run(run_dir, baseline)
+    try:
+        report = check_run(run_dir, baseline)
+    except CheckUsageError as exc:
+        raise UsageError(str(exc)) from exc
     print(report.text())
-    return 0 if report.ok else 1
+    return report.exit_code
 
 
 def cmd_setup(args: argparse.Namespace) -> int:
@@ -398,7 +409,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--isolate", action=argparse.BooleanOptionalAction, default=None,
                    help="serial runs in a worker process killed at the hard deadline (limit + max(2 s, limit / 5) of "
                         "CPU time, or 10 x that of wall time); "
-                        "default: on when a time limit is set")
+                        "a run without a time limit gets a watchdog of 300 s + 5 s per planned step of CPU; "
+                        "default: on (--no-isolate runs in this process, and a crashing backend ends the sweep)")
     p.add_argument("--skip-after-timeouts", type=count, metavar="K",
                    help="skip a backend's remaining runs once it timed out K times (default suite: 2; mpc: 1; "
                         "0: never)")

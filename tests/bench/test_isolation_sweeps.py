@@ -116,3 +116,27 @@ def test_a_plugin_that_cannot_load_is_a_clear_error(tmp_path, monkeypatch):
     with pytest.raises(RuntimeError, match="CABLEBENCH_PLUGINS: cannot load 'no_such_module_here:register'"):
         run_sweep(_specs()[:1], tmp_path, progress=False)
     assert not (tmp_path / "rows").exists()  # refused before any run
+
+
+def test_the_cli_defaults_survive_a_segfault(tmp_path, doubles):
+    """`cablebench run` without --time-limit or --isolate (the ad-hoc defaults) isolates its
+    runs: the segfaulting backend (a plugin, validated as a --backend) is one crashed row."""
+    from bench.cli import main
+
+    out = tmp_path / "cli"
+    rc = main(["run", "--scenario", "t5.1-eight", "--controller", "lmpc", "--backend", "osqp",
+               "--backend", "test/segfault", "--backend", "clarabel", "--horizon", "10",
+               "--steps", str(STEPS), "--out", str(out), "--quiet"])
+    assert rc == 0
+    statuses = sorted(r["status"] for r in Store(out).rows(reload=True).values())
+    assert statuses == ["completed", "completed", "crashed"]
+
+
+def test_the_cli_refuses_a_plugin_that_cannot_load(tmp_path, monkeypatch, capsys):
+    from bench.cli import main
+
+    monkeypatch.setenv(PLUGINS_ENV, "no_such_module_here")
+    rc = main(["run", "--scenario", "t5.1-eight", "--controller", "lmpc", "--steps", "2",
+               "--out", str(tmp_path / "x")])
+    assert rc == 2 and "CABLEBENCH_PLUGINS: cannot load 'no_such_module_here'" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()

@@ -8,26 +8,38 @@ import pytest
 from bench.metrics import run_metrics
 from bench.sim import simulate
 from problems.controllers import make_controller
+from problems.domain import Domain
 from problems.scenarios import get_scenario
 from problems.scenarios.ch5 import THREE_AZIMUTHS, THREE_ELEVATION
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 
 
-def _lqr(scenario, n_steps, **changes):
+def _lqr(scenario, n_steps, domain=Domain(), **changes):
     inst = dataclasses.replace(get_scenario(scenario), **changes).build()
-    trace = simulate(inst, make_controller("lqr", inst), n_steps=n_steps)
+    trace = simulate(inst, make_controller("lqr", inst), n_steps=n_steps, domain=domain)
     return inst, trace
+
+
+#: The taut-cable domain without its tension check: the thesis' rigid-link plant, on which
+#: the geometric story (the cable swinging out of its band) plays out to the end.
+RIGID_LINKS = Domain(min_tension=-np.inf)
 
 
 @pytest.mark.parametrize("saturated", [True, False])
 def test_lqr_on_the_541_spiral_diverges_from_the_start_error_not_from_saturation(saturated):
     """1 m from the reference, the LQR swings cable 1 out of the +-5 deg band and the plant
-    diverges whether or not the rotors saturate; 0.1 m off, the same LQR tracks."""
-    inst, trace = _lqr("t5.1-spiral", 60, rotor_limits=saturated)
+    diverges whether or not the rotors saturate; 0.1 m off, the same LQR tracks. Without
+    the rotor limits its first input already slackens cable 1 (negative thrust)."""
+    inst, trace = _lqr("t5.1-spiral", 60, domain=RIGID_LINKS, rotor_limits=saturated)
     assert trace.status == "diverged" and trace.n_steps < 30
-    beta1 = np.degrees(trace.x[:15, inst.system.x_index("beta1")])
+    assert "horizontal plane" in trace.message
+    beta1 = np.degrees(trace.x[:trace.n_steps + 1, inst.system.x_index("beta1")])
     assert beta1.max() > 60.0  # the band is [40, 50] deg
+    _, taut = _lqr("t5.1-spiral", 60, rotor_limits=saturated)
+    assert taut.status == "diverged" and taut.n_steps <= trace.n_steps
+    if not saturated:
+        assert taut.n_steps == 1 and "cable 1 slack" in taut.message
     near = dataclasses.replace(get_scenario("t5.1-spiral"), start=(0.9, 0.0, 0.0), rotor_limits=saturated)
     inst = near.build()
     trace = simulate(inst, make_controller("lqr", inst), n_steps=300)
@@ -54,7 +66,7 @@ def test_three_quad_cable_bands_are_centred_on_the_computed_trim():
     np.testing.assert_allclose(inst.x0[0:6:2], 0.0)
 
 
-def _three_quad_lmpc(with_bands: bool, n_steps: int):
+def _three_quad_lmpc(with_bands: bool, n_steps: int, domain: Domain = RIGID_LINKS):
     sc = get_scenario("x5-three-spiral")
     if not with_bands:
         sc = dataclasses.replace(sc, state_bounds={k: v for k, v in sc.state_bounds.items()
@@ -62,7 +74,7 @@ def _three_quad_lmpc(with_bands: bool, n_steps: int):
     inst = sc.build()
     ctl = make_controller("lmpc", inst, backend="piqp", N=30)
     try:
-        trace = simulate(inst, ctl, n_steps=n_steps)
+        trace = simulate(inst, ctl, n_steps=n_steps, domain=domain)
     finally:
         ctl.close()
     ocp = ctl.ocp  # the one-step error of the LMPC's own model on the plant's path
@@ -74,7 +86,11 @@ def _three_quad_lmpc(with_bands: bool, n_steps: int):
 
 def test_three_quad_lmpc_from_the_origin_stays_where_its_model_holds():
     """With the cable bands the LMPC's one-step prediction stays accurate on the approach
-    from (0, 0, 0); without them the same 40 steps leave the linear model's validity."""
+    from (0, 0, 0); without them cable 1 swings down to the payload's horizontal plane within
+    the same 40 steps, where the model itself ends.
+    Judged on the rigid-link plant: the LMPC knows no cable tension, and on the taut-cable
+    domain its plan slackens cable 1 at step 2 (measured: 8 of 40 steps below zero, down to
+    -0.65 N), which ends the run there."""
     inst, ctl, trace, err = _three_quad_lmpc(True, 40)
     m = run_metrics(inst, trace)
     assert trace.status == "completed" and m["n_failures"] == 0
@@ -83,5 +99,10 @@ def test_three_quad_lmpc_from_the_origin_stays_where_its_model_holds():
     assert err < 1e-2
     slack = max(i["max_slack"] for i in ctl.log)
     assert m["max_state_violation"] <= slack + err + 1e-6
-    _, _, trace_free, err_free = _three_quad_lmpc(False, 40)
-    assert err_free > 10 * err and err_free > 0.05
+    _, _, trace_free, _ = _three_quad_lmpc(False, 40)
+    # without the bands cable 1 swings down to the payload's plane (measured: step 16)
+    assert trace_free.status == "diverged" and "quad 1 within 5 deg" in trace_free.message
+    tensions = np.array([inst.system.tensions(x, u) for x, u in zip(trace.x, trace.u_applied)])
+    assert tensions[:, 0].min() < 0  # the reason the taut-cable domain ends it
+    *_, taut, _ = _three_quad_lmpc(True, 40, domain=Domain())
+    assert taut.status == "diverged" and "cable 1 slack" in taut.message
