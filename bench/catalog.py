@@ -30,11 +30,15 @@ def catalog() -> dict[str, list[tuple]]:
         "systems": [(name, f"{desc}  [{ctor}]") for name, (ctor, desc) in SYSTEMS.items()]
     }
     try:
-        from solvers import available_backends
+        from solvers import available_backends, factory
+        from solvers.registry import unavailable_families
     except ImportError:
         pass
     else:
-        out["backends"] = [(name, "") for name in available_backends()]
+        kinds = {"qp": "QP", "lq": "LQ (stage-structured OCP QP)", "nlp": "NLP (nonlinear OCP)"}
+        out["backends"] = [(name, kinds.get(getattr(factory(name), "accepts", "qp"), ""))
+                           for name in available_backends("all")]
+        out["backends"] += [(f"{prefix}/*", f"not available: {why}") for prefix, why in unavailable_families().items()]
     try:
         from problems.scenarios import SCENARIOS
         from problems.controllers import CONTROLLERS

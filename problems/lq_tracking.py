@@ -39,6 +39,14 @@ Readings and choices
   outside the bounds (model mismatch, disturbances) and otherwise returns the hard
   solution; plus ``rho_quad`` s^2 / 2 (default 1) so the condensed Hessian stays positive
   definite for dense active-set solvers. ``soft=False`` makes them hard.
+- Cable tensions (``tension_floor``, the controllers' option ``cable_tension``; a reading
+  beyond the thesis, whose plant has rigid links): T(x, u) >= floor T_trim for every cable
+  at stages 0..N-1, with T linearised about the trim (``tension_linearisation``; T is the
+  quad's Newton law along the cable, ``PayloadSystem.f_tensions``), as soft general rows
+  C dx + D du <= d with the state bounds' penalty. Off by default (the thesis' LMPC): the
+  LMPC on both Table 5.2 scenarios slackens a cable at step 28-31 of the far-start approach
+  with or without them (measured: 25 deg from the trim's cable angle the linearised tension
+  is off by more than 0.5 N), which ends the run (``problems.domain``).
 - Move blocking: ``Nc`` (the thesis' "control horizon", 120 of 900) holds the last free
   move to the end of the horizon (``blocks_for_control_horizon``), or explicit ``blocks``.
 - Horizon N: 10..900 are the sizes the suite runs (the thesis: N = 900, Nc = 120); any
@@ -118,7 +126,7 @@ class LQTracking:
                  Nc: int | None = None, blocks: Sequence[int] | None = None,
                  Q: np.ndarray | None = None, R: np.ndarray | None = None,
                  Qf: np.ndarray | None = None, model_substeps: int = 1,
-                 active_tol: float = 1e-4) -> None:
+                 active_tol: float = 1e-4, tension_floor: float | None = None) -> None:
         self.inst = inst
         s = self.system = inst.system
         N = int(inst.scenario.horizon if N is None else N)
@@ -145,17 +153,34 @@ class LQTracking:
         else:
             A0, B0, c0 = self.A, self.B, None
 
-        # ---- constraints
+        # ---- constraints: general rows C dx + D du <= d (rotor limits, cable tensions)
         cons: dict = {}
+        rows_C, rows_D, rows_d, rows_soft = [], [], [], []
         self.has_input_limits = bool(input_limits and inst.scenario.rotor_limits)
         if self.has_input_limits:
             G, lo, hi = inst.actuators.input_constraints()
             G = _prune(G)
             f_trim = G @ self.u_trim
-            D = np.vstack([G, -G])
-            d = np.concatenate([hi - f_trim, -(lo - f_trim)])
-            cons.update(D=D, d=d)
+            rows_D += [G, -G]
+            rows_d += [hi - f_trim, -(lo - f_trim)]
+            rows_soft.append(np.zeros(2 * len(G), bool))  # physical limits: hard
             self._G, self._f_lo, self._f_hi = G, lo, hi
+        self.tension_floor = tension_floor
+        if tension_floor is not None:
+            Tx, Tu, T_trim = tension_linearisation(s, self.x_trim, self.u_trim)
+            # T_trim + Tx dx + Tu du >= floor T_trim, soft (with the state bounds' penalty):
+            # a linearisation, and the plant may start where no input keeps every cable taut
+            rows_C.append(-Tx)
+            rows_D.append(-Tu)
+            rows_d.append((1.0 - tension_floor) * T_trim)
+            rows_soft.append(np.ones(len(T_trim), bool))
+        if rows_d:
+            nc = sum(len(d_) for d_ in rows_d)
+            D = np.vstack(rows_D)
+            C = np.zeros((nc, self.nx))
+            if rows_C:
+                C[nc - len(rows_C[0]):] = rows_C[0]
+            cons.update(C=C, D=D, d=np.concatenate(rows_d))
         x_lo, x_hi = (np.asarray(a, float) for a in inst.state_bounds)
         self.bounded = np.isfinite(x_lo) | np.isfinite(x_hi)
         self.has_state_bounds = bool(state_bounds and self.bounded.any())
@@ -163,11 +188,16 @@ class LQTracking:
             self.x_lo, self.x_hi = x_lo, x_hi
             cons.update(x_lb=x_lo - self.x_trim, x_ub=x_hi - self.x_trim)
             if soft:
-                cons.update(soft_x=self.bounded.copy(), rho=rho, rho_quad=rho_quad)
+                cons.update(soft_x=self.bounded.copy())
         else:
             self.x_lo = np.full(self.nx, -np.inf)
             self.x_hi = np.full(self.nx, np.inf)
         self.soft = bool(soft and self.has_state_bounds)
+        soft_cd = np.concatenate(rows_soft) if rows_soft else np.zeros(0, bool)
+        if soft_cd.any():
+            cons["soft_cd"] = soft_cd
+        if self.soft or soft_cd.any():
+            cons.update(rho=rho, rho_quad=rho_quad)
         if blocks is not None:
             cons["blocks"] = list(blocks)
 
@@ -345,3 +375,15 @@ class LQTracking:
         return (f"LQTracking({self.inst.scenario.name!r}, N={self.N}, {kind}, "
                 f"input_limits={self.has_input_limits}, state_bounds={self.has_state_bounds}, "
                 f"soft={self.soft}, blocks={self.lq.blocks})")
+
+
+def tension_linearisation(system, x_trim: np.ndarray, u_trim: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(dT/dx, dT/du, T) of the cable tensions (``PayloadSystem.f_tensions``, no
+    disturbance) at the trim: the taut-cable rows of the linear MPC."""
+    import casadi as ca
+
+    x, u = ca.SX.sym("x", system.nx), ca.SX.sym("u", system.nu)
+    T = system.f_tensions(x, u, ca.DM.zeros(system.nw))
+    f = ca.Function("T_lin", [x, u], [T, ca.jacobian(T, x), ca.jacobian(T, u)])
+    T0, Tx, Tu = (np.asarray(a, float) for a in f(x_trim, u_trim))
+    return _prune(Tx), _prune(Tu), T0.ravel()

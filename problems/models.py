@@ -312,6 +312,11 @@ class PayloadSystem:
         self.f_accelerations = ca.Function("acc", [xs, u, w], [sub(acc)], ["x", "u", "w"], ["acc"])
         self.f_thrust_directions = ca.Function("thrust_dirs", [xs], [sub(ca.horzcat(*thrust_dirs))])
         self.f_cable_directions = ca.Function("rhos", [xs], [sub(ca.horzcat(*rhos))])
+        # cable tensions: the cable force along rho on each quad, from its own Newton law
+        tension = [ca.dot(rhos[k], u[4 * k] * thrust_dirs[k] + w[3 + 3 * k: 6 + 3 * k]
+                          - quad.mass * (acc[:, k + 1] + ca.DM([0, 0, self.g])))
+                   for k, quad in enumerate(self.quads)]
+        self.f_tensions = ca.Function("tensions", [xs, u, w], [sub(ca.vertcat(*tension))], ["x", "u", "w"], ["T"])
         jac_x = ca.jacobian(self.f_xdot_nominal(xs, u), xs)
         jac_u = ca.jacobian(self.f_xdot_nominal(xs, u), u)
         self.f_jacobians = ca.Function("AB", [xs, u], [jac_x, jac_u], ["x", "u"], ["A", "B"])
@@ -414,15 +419,7 @@ class PayloadSystem:
         A negative value means the cable would have to push: the taut-cable model is then
         outside its validity (thesis hypothesis 3).
         """
-        x, u = self._check_x(x), self._check_u(u)
-        w = self._check_w(w)
-        _, acc_q = self.accelerations(x, u, w)
-        rhos, dirs = self.cable_directions(x), self.thrust_directions(x)
-        out = np.empty(self.n_quads)
-        for k, quad in enumerate(self.quads):
-            force = u[4 * k] * dirs[k] + w[3 + 3 * k: 6 + 3 * k] - quad.mass * (acc_q[k] + [0, 0, self.g])
-            out[k] = rhos[k] @ force
-        return out
+        return np.asarray(self.f_tensions(self._check_x(x), self._check_u(u), self._check_w(w))).ravel()
 
     # ---- linearisation -------------------------------------------------------------------
     def linearize(self, x, u, dt: float | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -18,9 +18,9 @@ import numpy as np
 
 from problems.models import PayloadSystem
 from solvers.nlp.model import rk4, second_order
-from solvers.nlp.ocp import MultipleShootingOCP, StageModel
+from solvers.nlp.ocp import MultipleShootingOCP, PathConstraint, StageModel
 
-__all__ = ["linear_model", "nmpc_ocp", "prediction_model"]
+__all__ = ["linear_model", "nmpc_ocp", "prediction_model", "tension_constraint"]
 
 
 def prediction_model(system: PayloadSystem, dt: float, substeps: int = 1) -> StageModel:
@@ -43,10 +43,12 @@ def linear_model(system: PayloadSystem, x_eq: np.ndarray, u_eq: np.ndarray, dt: 
 
 def nmpc_ocp(inst, horizon: int, *, model: str = "nonlinear", substeps: int = 1, soft=True,
              rho: float = 1e4, rho_quad: float = 0.0, state_bounds: bool = True,
-             input_constraints: bool = True, compiled: bool | str = "first-order") -> MultipleShootingOCP:
+             input_constraints: bool = True, compiled: bool | str = "first-order",
+             tension_floor: float | None = None) -> MultipleShootingOCP:
     """The NMPC's OCP for a scenario instance: its Q, R, Qf, the per-rotor thrust limits
     (``input_constraints``), its state bounds (``state_bounds``; ``soft``: exact-penalty
-    slacks, as the LMPC), over ``horizon`` intervals of the scenario's dt."""
+    slacks, as the LMPC), over ``horizon`` intervals of the scenario's dt; with
+    ``tension_floor`` the cable-tension path rows (:func:`tension_constraint`)."""
     s = inst.system
     if model == "nonlinear":
         stage = prediction_model(s, inst.dt, substeps)
@@ -57,5 +59,19 @@ def nmpc_ocp(inst, horizon: int, *, model: str = "nonlinear", substeps: int = 1,
         raise ValueError(f"model must be 'nonlinear' or 'linear', got {model!r}")
     u_con = inst.actuators.input_constraints() if input_constraints else None
     xb = inst.state_bounds if state_bounds else None
-    return MultipleShootingOCP(stage, horizon, inst.Q, inst.R, inst.Qf, u_con=u_con, x_bounds=xb,
+    path = None if tension_floor is None else tension_constraint(s, inst.trim, tension_floor)
+    return MultipleShootingOCP(stage, horizon, inst.Q, inst.R, inst.Qf, u_con=u_con, x_bounds=xb, path=path,
                                soft=soft, rho=rho, rho_quad=rho_quad, compiled=compiled)
+
+
+def tension_constraint(system: PayloadSystem, trim, floor: float) -> PathConstraint:
+    """Each cable's tension (``PayloadSystem.f_tensions``, no disturbance) at least ``floor``
+    times its value at the trim: the taut-cable hypothesis as a path constraint."""
+    if not floor >= 0:
+        raise ValueError(f"tension_floor must be >= 0 (a fraction of the trim tension), got {floor!r}")
+    x, u = ca.SX.sym("x", system.nx), ca.SX.sym("u", system.nu)
+    T = system.f_tensions(x, u, ca.DM.zeros(system.nw))
+    T_trim = system.tensions(*trim)
+    if np.any(T_trim <= 0):
+        raise ValueError(f"the trim's cable tensions {T_trim} are not positive: no taut-cable trim")
+    return PathConstraint(ca.Function("tension", [x, u], [T]), floor * T_trim, np.inf)

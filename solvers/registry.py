@@ -1,11 +1,13 @@
 """Backend names, from guarded imports: a missing package means its backends are not listed.
 
 Names are stable strings: ``cvxpy/<SOLVER>``, ``qpsolvers/<solver>``, ``casadi/<plugin>``,
-and the natives ``osqp``, ``piqp``, ``proxqp``, ``clarabel``, ``riccati`` (QP backends), and
-the NLP backends ``casadi/ipopt``, ``casadi/fatrop``, ``casadi/sqpmethod+<qp>``
-(:mod:`solvers.nlp.casadi_nlp`, on :class:`solvers.nlp.ocp.MultipleShootingOCP` problems;
-listed by ``available_backends("nlp")`` or ``("all")``, so that QP callers keep iterating
-over QP backends only).
+and the natives ``osqp``, ``piqp``, ``proxqp``, ``clarabel`` (QP backends); the LQ backends
+``riccati``, ``riccati+<qp>`` (screened Riccati with an active-set QP fallback), ``hpipm``
+(HPIPM's OCP QP) and ``acados/hpipm``; and the NLP backends ``casadi/ipopt``,
+``casadi/fatrop``, ``casadi/sqpmethod+<qp>`` (:mod:`solvers.nlp.casadi_nlp`), ``acados/sqp_rti``
+and ``acados/sqp`` (:mod:`solvers.acados`, once ``cablebench setup acados`` has run), on
+:class:`solvers.nlp.ocp.MultipleShootingOCP` problems, listed by ``available_backends("nlp")``
+or ``("all")`` so that QP callers keep iterating over QP and LQ backends only.
 Each family module lists what works here (``backends()``); a name's family is read from its
 prefix, so asking for ``osqp`` never imports cvxpy nor runs CasADi's plugin probe. Test
 doubles and experiments join through :func:`register`. A factory whose ``accepts`` is
@@ -20,19 +22,19 @@ from typing import Any
 from .backends import Factory, Session
 from .types import Profile, QPResult, get_profile
 
-FAMILIES: dict[str, str] = {  # name prefix -> module of solvers.backends
-    "cvxpy": "cvxpy_backend",
-    "qpsolvers": "qpsolvers_backend",
-    "casadi": "casadi_backend",
-    "osqp": "osqp_native",
-    "piqp": "piqp_native",
-    "proxqp": "proxqp_native",
-    "clarabel": "clarabel_native",
-    "riccati": "riccati_backend",
+#: name prefix (before the first "/" or "+") -> the modules that list its backends
+FAMILIES: dict[str, tuple[str, ...]] = {
+    "cvxpy": ("solvers.backends.cvxpy_backend",),
+    "qpsolvers": ("solvers.backends.qpsolvers_backend",),
+    "casadi": ("solvers.backends.casadi_backend", "solvers.nlp.casadi_nlp"),
+    "osqp": ("solvers.backends.osqp_native",),
+    "piqp": ("solvers.backends.piqp_native",),
+    "proxqp": ("solvers.backends.proxqp_native",),
+    "clarabel": ("solvers.backends.clarabel_native",),
+    "riccati": ("solvers.backends.riccati_backend", "solvers.backends.riccati_screen"),
+    "hpipm": ("solvers.backends.hpipm_ocp",),
+    "acados": ("solvers.acados.backends",),
 }
-
-#: NLP families: name prefix -> module under solvers.nlp (beside the QP family of the prefix)
-NLP_FAMILIES: dict[str, str] = {"casadi": "casadi_nlp"}
 
 _registered: dict[str, Factory] = {}
 
@@ -45,26 +47,49 @@ def _load(module: str) -> dict[str, Factory]:
     return mod.backends()
 
 
+def unavailable_families() -> dict[str, str]:
+    """Family prefix -> why it lists no backend here (its package is missing or broken, or
+    its module's ``unavailable()`` says why: acados before ``cablebench setup acados``)."""
+    out: dict[str, str] = {}
+    for prefix, modules in FAMILIES.items():
+        for module in modules:
+            try:
+                mod = importlib.import_module(module)
+            except (ImportError, OSError) as exc:
+                out[prefix] = f"{type(exc).__name__}: {exc}"
+                break
+            why = getattr(mod, "unavailable", lambda: "")()
+            if why:
+                out[prefix] = why
+                break
+    return out
+
+
+def _prefix(name: str) -> str:
+    return name.split("/", 1)[0].split("+", 1)[0]
+
+
+def _kind(make: Factory) -> str:
+    return "nlp" if getattr(make, "accepts", "qp") == "nlp" else "qp"
+
+
 @functools.cache
 def _family(prefix: str, kind: str = "qp") -> dict[str, Factory]:
-    """The backends of one kind ("qp" or "nlp") one family provides here; {} if its package
-    is missing or broken."""
-    table = FAMILIES if kind == "qp" else NLP_FAMILIES
-    if prefix not in table:
-        return {}
-    return _load(f"{__package__}.{'backends' if kind == 'qp' else 'nlp'}.{table[prefix]}")
+    """The backends of one kind ("qp": QP and LQ backends, or "nlp") one family provides
+    here; {} if its package is missing or broken."""
+    found = {n: f for module in FAMILIES.get(prefix, ()) for n, f in _load(module).items()}
+    return {n: f for n, f in found.items() if _prefix(n) == prefix and _kind(f) == kind}
 
 
 def available_backends(kind: str = "qp") -> list[str]:
     """Every backend name of ``kind`` that is installed and works here, then registered ones:
-    "qp" (the default: QP backends, what QP callers iterate over), "nlp" (casadi/ipopt,
-    casadi/fatrop, casadi/sqpmethod+<qp>) or "all"."""
+    "qp" (the default: QP and LQ backends, what QP callers iterate over), "nlp"
+    (casadi/ipopt, casadi/fatrop, casadi/sqpmethod+<qp>, acados/sqp_rti, acados/sqp) or "all"."""
     if kind not in ("qp", "nlp", "all"):
         raise ValueError(f"kind must be 'qp', 'nlp' or 'all', got {kind!r}")
     kinds = ("qp", "nlp") if kind == "all" else (kind,)
-    names = [name for k in kinds for prefix in (FAMILIES if k == "qp" else NLP_FAMILIES) for name in _family(prefix, k)]
-    if kind != "nlp":
-        names += [name for name in _registered if name not in names]
+    names = [name for k in kinds for prefix in FAMILIES for name in _family(prefix, k)]
+    names += [name for name, f in _registered.items() if name not in names and (kind == "all" or _kind(f) == kind)]
     return names
 
 
@@ -78,7 +103,7 @@ def register(name: str, factory: Factory, *, replace: bool = False) -> None:
 
     For isolated sessions the factory must be picklable (a module-level class or function).
     """
-    prefix = name.split("/", 1)[0]
+    prefix = _prefix(name)
     if not replace and (name in _registered or name in _family(prefix) or name in _family(prefix, "nlp")):
         raise ValueError(f"backend {name!r} already exists; pass replace=True to override it")
     _registered[name] = factory
@@ -93,7 +118,7 @@ def factory(name: str) -> Factory:
     """The factory behind ``name``; ValueError listing the available names otherwise."""
     if name in _registered:
         return _registered[name]
-    prefix = name.split("/", 1)[0]
+    prefix = _prefix(name)
     found = _family(prefix).get(name) or _family(prefix, "nlp").get(name)
     if found is None:
         raise ValueError(

@@ -30,7 +30,8 @@ the solver's tolerance), form. The same dicts are kept in ``self.log`` (bench.si
 not store ``info``).
 
 Options (``options_schema``): Nc or blocks (move blocking), soft, rho, rho_quad,
-input_limits, state_bounds, form ("sparse"/"condensed", default: the backend's
+input_limits, state_bounds, cable_tension and tension_floor (the taut-cable rows of
+``problems.lq_tracking``), form ("sparse"/"condensed", default: the backend's
 preference), warm_start, time_limit (s per solve), isolate (solve in a worker process: a
 hard time limit and crash isolation), model_substeps (ltv_mpc), active_tol. The horizon
 is the controller's ``horizon`` (option N is its alias, consumed by the base class).
@@ -78,6 +79,14 @@ LMPC_SCHEMA: dict[str, Option] = {
                          low=0.0, low_open=True),
     "isolate": Option(bool, False, "solve in a worker process (hard time limit, crash isolation)"),
     "model_substeps": Option(int, 1, "RK4 substeps of the time-varying prediction model", low=1),
+    # off by default: linearised about the trim the rows are too coarse to help far from it
+    # (measured, t5.2-spiral: at beta1 = 70 deg the linear tension 0.48 N where the plant's is
+    # -0.08 N, and the run slackens a cable at step 28 with or without them; x5-three-spiral
+    # N = 30: step 13 instead of step 2)
+    "cable_tension": Option(bool, False, "keep every cable taut: the tensions linearised about the trim >= "
+                            "tension_floor x their trim value (soft rows, stages 0..N-1)"),
+    "tension_floor": Option(float, 0.1, "the tension bound as a fraction of each cable's trim tension",
+                            low=0.0),
     "active_tol": Option(float, 1e-4, "distance to a bound within which a constraint counts as active",
                          low=0.0, low_open=True),
 }
@@ -100,6 +109,8 @@ class LMPCController(Controller):
         form = o.pop("form", None)
         time_limit = o.pop("time_limit", None)
         isolate = o.pop("isolate")
+        floor = o.pop("tension_floor")
+        o["tension_floor"] = floor if o.pop("cable_tension") else None
         self.ocp = LQTracking(self.inst, self.horizon, time_varying=self.time_varying, **o)
         self.N = self.ocp.N
 

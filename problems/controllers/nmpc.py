@@ -17,11 +17,14 @@ leave the formation hovering where it is, the reference states ("reference") lea
 2.5 m shooting gaps, and a rollout under the trim LQR with the rotors clipped diverged
 within the 1 s horizon (the saturated LQR diverges on the plant from this start too).
 
-Closed loop, Table 5.2 (measured here, N = 50): every NMPC variant, and the committed
-code before the NLP family existed (nmpc_rti, casadi/piqp), leaves the model's domain
-around step 30 of the approach (``problems.domain``: a cable goes slack): the plans cut
-both quads' thrust to zero to brake, which the rigid-cable model allows. The OCP has no
-cable-tension constraint (the thesis poses none); see the closing note of [realtime].
+Cable tension (option ``cable_tension``, on by default; a reading beyond the thesis, which
+poses no such constraint): without it every NMPC variant on Table 5.2 (N = 50) left the
+model's domain around step 20-32 of the approach (``problems.domain``: a cable goes slack):
+the plans cut both quads' thrust to zero to brake, which the rigid-link model allows and a
+cable does not. The OCP therefore keeps each cable's predicted tension (the quad's Newton
+law, ``PayloadSystem.f_tensions``) above ``tension_floor`` (default 0.1) times its trim
+tension at stages 0..N-1; the margin covers the sampling (the plant is checked at every
+step's end state) and Table 5.2's model mismatch.
 
 Why Gauss-Newton fails far from the reference (measured on t5.2-spiral, N = 50, first
 step): the plan cannot reach the reference within the 1 s horizon (rotors saturate), the
@@ -50,7 +53,7 @@ import numpy as np
 from problems.controllers.base import ControlOutput, Controller
 from problems.controllers.options import Option
 from problems.nmpc_problem import nmpc_ocp
-from solvers.nlp.casadi_nlp import NLPWarmStart, parse
+from solvers.nlp.casadi_nlp import NLPWarmStart
 from solvers.types import QPResult
 
 
@@ -71,6 +74,10 @@ NMPC_SCHEMA: dict[str, Option] = {
     "rho": Option(float, 1e4, "linear slack weight (the LMPC's)", low=0.0, low_open=True),
     "rho_quad": Option(float, 0.0, "quadratic slack weight", low=0.0),
     "input_constraints": Option(bool, True, "the per-rotor thrust limits as rows"),
+    "cable_tension": Option(bool, True, "keep every cable taut: predicted tension >= tension_floor x its "
+                            "trim value at stages 0..N-1 (nonlinear path rows)"),
+    "tension_floor": Option(float, 0.1, "the tension bound as a fraction of each cable's trim tension",
+                            low=0.0),
     "warm_start": Option(str, "shift", "start from the shifted previous iterate, or cold every step",
                          choices=("shift", "cold")),
     "initial_guess": Option(str, "plan", "the cold start: one Gauss-Newton QP step from the reference "
@@ -90,12 +97,18 @@ NMPC_SCHEMA: dict[str, Option] = {
 }
 
 
+def _takes_rti_steps(name: str) -> bool:
+    from solvers import factory
+
+    return factory(name).takes_rti_steps(name)
+
+
 def _nlp_backends(rti: bool) -> list[str]:
     """The NLP backends installed here (``solvers.available_backends("nlp")``); for RTI the
-    sqpmethod ones, whose QP solver takes the step."""
+    ones that take real-time iterations (casadi/sqpmethod+<qp>, acados/sqp_rti)."""
     from solvers import available_backends
 
-    return [name for name in available_backends("nlp") if not rti or parse(name)[0] == "sqpmethod"]
+    return [name for name in available_backends("nlp") if not rti or _takes_rti_steps(name)]
 
 
 class NMPCController(Controller):
@@ -119,16 +132,18 @@ class NMPCController(Controller):
         from solvers import open_session
 
         o = self.options
-        kind, _ = parse(self.backend)  # ValueError naming the NLP backends otherwise
-        if self.rti and kind != "sqpmethod":
-            raise ValueError(f"nmpc_rti needs a 'casadi/sqpmethod+<qp>' backend (its QP solver takes the "
-                             f"step), got {self.backend!r}")
+        names = _nlp_backends(rti=self.rti)
+        if self.backend not in names:
+            what = ("a backend that takes real-time iterations" if self.rti else "an NLP backend")
+            raise ValueError(f"{self.name} needs {what}, got {self.backend!r}; available here: "
+                             f"{', '.join(names) or 'none'}")
         if self.rti and o["hessian"] not in (None, "gauss-newton"):
             raise ValueError("nmpc_rti uses the Gauss-Newton Hessian")
         self.N = self.horizon
         self.ocp = nmpc_ocp(self.inst, self.horizon, model=o["model"], substeps=o["substeps"], soft=o["soft"],
                             rho=o["rho"], rho_quad=o["rho_quad"], state_bounds=o["state_bounds"],
-                            input_constraints=o["input_constraints"], compiled=o["compiled"])
+                            input_constraints=o["input_constraints"], compiled=o["compiled"],
+                            tension_floor=o["tension_floor"] if o["cable_tension"] else None)
         backend_options = {k: o[k] for k in ("hessian", "max_iter", "solver_options") if o[k] is not None}
         self.session = open_session(self.backend, self.settings, time_limit=o["time_limit"],
                                     options=backend_options)

@@ -182,13 +182,13 @@ def _build(final: Path, name: str, structure: dict, make_ocp, functions, t0: flo
         json_file = str(tmp / _JSON)
         make_ocp_dims_consistent(ocp)
         ocp.solver_options.Tsim = ocp.solver_options.time_steps[0]
-        model_dir = tmp / f"{name}_model"
-        model_dir.mkdir()
         opts = {"mex": False, "casadi_int": "int", "casadi_real": "double", "avoid_stack": True}
         cwd = os.getcwd()
-        try:  # CasADi writes into the working directory
-            os.chdir(model_dir)
+        try:  # CasADi writes into the working directory: the model's, or the constraints'
             for fn in functions(name):
+                where = tmp / f"{name}_{'constraints' if '_constr_' in fn.name() else 'model'}"
+                where.mkdir(exist_ok=True)
+                os.chdir(where)
                 fn.generate(fn.name(), opts)
         finally:
             os.chdir(cwd)

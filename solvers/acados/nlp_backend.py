@@ -19,7 +19,10 @@ The acados OCP (generated once per structure, :mod:`solvers.acados.build`):
   bounds as ``idxbx`` on stages 1..N, the soft ones in ``idxsbx`` with ``zl = zu = rho``,
   ``Zl = Zu = rho_quad`` (acados' slacks ``sl``, ``su`` per side; the OCP shares one slack
   between the two sides: at an optimum at most one side's slack is positive, so
-  ``s = sl + su``); an absent side is at ``INF`` (:mod:`solvers.acados.build`).
+  ``s = sl + su``); an absent side is at ``INF`` (:mod:`solvers.acados.build`); the OCP's
+  nonlinear path rows ``h(x_k, u_k)`` (k < N) as acados' ``BGH`` constraints (``lh``,
+  ``uh``), with our compiled h and its Jacobian as ``<name>_constr_h_fun`` and
+  ``<name>_constr_h_fun_jac_uxt_zt``.
 
 Multipliers (acados: ``pi_k`` of ``x_{k+1} = F(x_k, u_k)``, ``lam`` >= 0 per side, slack
 bounds last), mapped to the OCP's rows in CasADi's convention (``grad f + J'lam_g + lam_x
@@ -124,7 +127,8 @@ class _Layout:
         up = np.flatnonzero(np.isfinite(ocp.x_hi[ocp.i_soft]))
         dn = np.flatnonzero(np.isfinite(ocp.x_lo[ocp.i_soft]))
         fin = lambda v, s: np.where(np.isfinite(v), v, s * INF)  # noqa: E731
-        sides = np.concatenate([ocp.x_lo[ib], ocp.x_hi[ib], ocp.g_lo, ocp.g_hi])
+        h_sides = [ocp.path.lo, ocp.path.hi] if ocp.nh else []
+        sides = np.concatenate([ocp.x_lo[ib], ocp.x_hi[ib], ocp.g_lo, ocp.g_hi, *h_sides])
         return cls(ib, soft, hard, up, dn, fin(ocp.x_lo[ib], -1), fin(ocp.x_hi[ib], 1),
                    fin(ocp.g_lo, -1), fin(ocp.g_hi, 1), bool(np.any(~np.isfinite(sides))))
 
@@ -167,14 +171,16 @@ class _Maps:
         ls, us, ls_b, us_b, sizes = [], [], [], [], []
         off = 0
         none = lambda n: np.full(n, -1)  # noqa: E731
+        nh = ocp.nh
         for k, st in enumerate(ocp.stages[:N + 1]):
-            if k == 0:  # [lbx0 (nx), lg, ubx0 (nx), ug]
-                lb, lgk, ub, ugk = off, off + nx, off + nx + ng, off + 2 * nx + ng
+            if k == 0:  # [lbx0 (nx), lg, lh, ubx0 (nx), ug, uh]
+                half = nx + ng + nh
+                lb, lgk, ub, ugk = off, off + nx, off + half, off + half + nx
                 g[0].append(st.x0); g[1].append(ub + np.arange(nx)); g[2].append(lb + np.arange(nx))
-                size = 2 * (nx + ng)
-            else:  # [lbx (nb), lg (ng, k < N), ubx, ug, ls (ns), us (ns)]
+                size = 2 * half
+            else:  # [lbx (nb), lg (ng, k < N), lh (nh, k < N), ubx, ug, uh, ls (ns), us (ns)]
                 ngk = ng if k < N else 0
-                half = nb + ngk
+                half = nb + ngk + (nh if k < N else 0)
                 lb, lgk, ub, ugk = off, off + nb, off + half, off + half + nb
                 ph, psoft = lay.pos_hard, lay.pos_soft
                 if n_hr:
@@ -188,6 +194,8 @@ class _Maps:
                 size = 2 * half + 2 * ns
             if k < N and ng:
                 g[0].append(st.ug); g[1].append(ugk + np.arange(ng)); g[2].append(lgk + np.arange(ng))
+            if k < N and nh:
+                g[0].append(st.h); g[1].append(ugk + ng + np.arange(nh)); g[2].append(lgk + ng + np.arange(nh))
             sizes.append(size)
             off += size
         cat = lambda parts: np.concatenate(parts).astype(int) if parts else np.zeros(0, int)  # noqa: E731
@@ -215,6 +223,11 @@ class AcadosNLPBackend:
     """
 
     accepts = "nlp"
+
+    @staticmethod
+    def takes_rti_steps(name: str) -> bool:
+        """Whether backend ``name`` takes real-time iterations (``rti_step``): acados/sqp_rti."""
+        return parse(name)[0] == "sqp_rti"
 
     def __init__(self, name: str, profile: Profile, time_limit: float | None = None, *,
                  hessian: str | None = None, max_iter: int | None = None,
@@ -252,6 +265,7 @@ class AcadosNLPBackend:
         """What the generated solver depends on (its cache key): no weights, bounds or references."""
         lay, N = _Layout.of(ocp), ocp.N
         return {"kind": "nlp", "model": ocp.model.key, "nx": ocp.nx, "nu": ocp.nu, "N": N, "ng": len(ocp.G),
+                "nh": ocp.nh, "path": ocp.path.key if ocp.path else "",
                 "idxbx": lay.ib, "idxsbx": lay.pos_soft, "nlp_solver": NLP_SOLVERS[self.kind],
                 "qp_solver": NLP_QP[self.qp], "cond_N": int(self.cond_N or N), "hessian": "GAUSS_NEWTON"}
 
@@ -303,12 +317,18 @@ class AcadosNLPBackend:
         lbx, ubx = np.ascontiguousarray(lay.lbx), np.ascontiguousarray(lay.ubx)
         ns = ocp.ns
         z, Z = np.full(ns, ocp.rho), np.full(ns, ocp.rho_quad)
+        if ocp.nh:
+            lh = np.ascontiguousarray(np.where(np.isfinite(ocp.path.lo), ocp.path.lo, -INF))
+            uh = np.ascontiguousarray(np.where(np.isfinite(ocp.path.hi), ocp.path.hi, INF))
         for k in range(N + 1):
             h.cost(k, b"W", W if k < N else column_major(ocp.Qf))
             if k < N and len(ocp.G):
                 h.constraint(k, b"D", D)
                 h.constraint(k, b"lg", lg)
                 h.constraint(k, b"ug", ug)
+            if k < N and ocp.nh:
+                h.constraint(k, b"lh", lh)
+                h.constraint(k, b"uh", uh)
             if k >= 1 and len(lay.ib):
                 h.constraint(k, b"lbx", lbx)
                 h.constraint(k, b"ubx", ubx)
@@ -520,13 +540,21 @@ def _x0_ref(problem: OCPProblem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def _model_functions(name: str, ocp: MultipleShootingOCP) -> list[ca.Function]:
     """acados' discrete-dynamics functions from the OCP's map and fast Jacobian:
-    ``(x, u, p) -> x+`` and ``(x, u, p) -> (x+, [dF/du, dF/dx]')``."""
+    ``(x, u, p) -> x+`` and ``(x, u, p) -> (x+, [dF/du, dF/dx]')``; with path rows, the
+    constraint functions ``(x, u, z, p) -> h`` and ``-> (h, [dh/du, dh/dx]', dh/dz')``."""
     m = ocp.model
     x, u, p = ca.SX.sym("x", m.nx), ca.SX.sym("u", m.nu), ca.SX.sym("p", 0)
     xn, J = m.F_jac(x, u)
     jac_ut_xt = ca.vertcat(J[:, m.nx:].T, J[:, :m.nx].T)
-    return [ca.Function(f"{name}_dyn_disc_phi_fun", [x, u, p], [m.F(x, u)]),
-            ca.Function(f"{name}_dyn_disc_phi_fun_jac", [x, u, p], [xn, jac_ut_xt])]
+    fns = [ca.Function(f"{name}_dyn_disc_phi_fun", [x, u, p], [m.F(x, u)]),
+           ca.Function(f"{name}_dyn_disc_phi_fun_jac", [x, u, p], [xn, jac_ut_xt])]
+    if ocp.nh:
+        z = ca.SX.sym("z", 0)
+        hv, Jh = ocp.path.h_jac(x, u)
+        fns += [ca.Function(f"{name}_constr_h_fun", [x, u, z, p], [hv]),
+                ca.Function(f"{name}_constr_h_fun_jac_uxt_zt", [x, u, z, p],
+                            [hv, ca.vertcat(Jh[:, m.nx:].T, Jh[:, :m.nx].T), ca.SX(0, ocp.nh)])]
+    return fns
 
 
 def _acados_ocp(name: str, ocp: MultipleShootingOCP, st: dict) -> Any:
@@ -553,6 +581,9 @@ def _acados_ocp(name: str, ocp: MultipleShootingOCP, st: dict) -> Any:
     k.x0 = np.zeros(nx)
     if ng:
         k.C, k.D, k.lg, k.ug = np.zeros((ng, nx)), np.zeros((ng, nu)), -np.ones(ng), np.ones(ng)
+    if st["nh"]:  # for the dimensions only: the functions are ours (_model_functions)
+        m.con_h_expr = ocp.path.h(m.x, m.u)
+        k.lh, k.uh = -np.ones(st["nh"]), np.ones(st["nh"])
     ib, isb = np.asarray(st["idxbx"], int), np.asarray(st["idxsbx"], int)
     if len(ib):
         k.idxbx, k.lbx, k.ubx = ib, -np.ones(len(ib)), np.ones(len(ib))

@@ -149,6 +149,8 @@ class NLPWarmStart:
 
 
 def _status(stats: dict, kind: str, max_iter: int | None) -> Status:
+    if isinstance(stats.get("status"), Status):  # a backend that maps its own codes (acados)
+        return stats["status"]
     rs = str(stats.get("return_status", ""))
     n_it = int(stats.get("iter_count", 0) or 0)
     if kind == "ipopt" and rs in _IPOPT_STATUS:
@@ -177,6 +179,12 @@ class NLPBackend:
     """
 
     accepts = "nlp"
+
+    @staticmethod
+    def takes_rti_steps(name: str) -> bool:
+        """Whether backend ``name`` takes real-time iterations (``rti_step``): sqpmethod,
+        whose QP solver takes the Gauss-Newton step."""
+        return parse(name)[0] == "sqpmethod"
 
     def __init__(self, name: str, profile: Profile, time_limit: float | None = None, *,
                  hessian: str | None = None, max_iter: int | None = None,

@@ -11,6 +11,7 @@ reference, a factor 1/2, exact L1 penalty ``rho`` on the slacks of softened stat
     s.t. x_0 = x0                          (a parameter)
          x_{k+1} - F(x_k, u_k) = 0         k = 0..N-1
          lo <= G u_k <= hi                  k = 0..N-1
+         h_lo <= h(x_k, u_k) <= h_hi        k = 0..N-1  (nonlinear path constraints, hard)
          x_lo <= x_k <= x_hi                k = 1..N    (hard), or
          x_k - s_k <= x_hi, x_k + s_k >= x_lo, s_k >= 0   (soft: one slack per bounded
                                                             component, shared by its sides)
@@ -25,8 +26,8 @@ gap-closing rows first::
 
     [gap_0; path_0; gap_1; path_1; ...; gap_N; path_N]
     gap_k  = x_{k+1} - F(x_k, u_k)    (k < N; equalities)
-    path_0 = [x_0 - x0 (equality), G u_0]
-    path_k = [G u_k, state-bound rows of x_k]        (k >= 1; path_N: state-bound rows)
+    path_0 = [x_0 - x0 (equality), G u_0, h(x_0, u_0)]
+    path_k = [G u_k, h(x_k, u_k), state-bound rows of x_k]   (k >= 1; path_N: state-bound rows)
 
 With slacks the terminal stage has "controls" (s_N), which CasADi's HPIPM interface does
 not admit, so a copy stage ``x_c = x_N`` (``gap_N = x_c - x_N``, no cost, no bounds) ends
@@ -73,7 +74,7 @@ import scipy.sparse as sp
 
 from . import codegen
 
-__all__ = ["MultipleShootingOCP", "OCPProblem", "StageModel"]
+__all__ = ["MultipleShootingOCP", "OCPProblem", "PathConstraint", "StageModel"]
 
 
 class StageModel:
@@ -117,6 +118,40 @@ class StageModel:
         return self._hess
 
 
+class PathConstraint:
+    """Nonlinear path constraints ``lo <= h(x, u) <= hi`` of every stage k < N, with the
+    Jacobian ``dh/d(x, u)`` and, built on request, the Hessian of ``lam'h`` (AD, SX)."""
+
+    def __init__(self, h: ca.Function, lo, hi) -> None:
+        if h.n_in() != 2 or h.n_out() != 1:
+            raise ValueError(f"PathConstraint: h must map (x, u) to one vector, got {h.n_in()} inputs, "
+                             f"{h.n_out()} outputs")
+        self.nx, self.nu, self.nh = h.size1_in(0), h.size1_in(1), h.size1_out(0)
+        lo, hi = (np.broadcast_to(np.asarray(a, float), (self.nh,)).copy() for a in (lo, hi))
+        if np.any(lo > hi):
+            raise ValueError(f"PathConstraint: lo > hi in rows {np.flatnonzero(lo > hi).tolist()}")
+        self.lo, self.hi = lo, hi
+        x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu)
+        if not h.is_a("SXFunction"):
+            h = h.expand()
+        hv = h(x, u)
+        self.h = ca.Function("h", [x, u], [hv], ["x", "u"], ["h"])
+        self.h_jac = ca.Function("h_jac", [x, u], [hv, ca.jacobian(hv, ca.vertcat(x, u))], ["x", "u"], ["h", "jac"])
+        self._hess: ca.Function | None = None
+
+    @property
+    def key(self) -> str:
+        return hashlib.sha256(self.h.serialize().encode()).hexdigest()[:10]
+
+    def hessian(self) -> ca.Function:
+        """``(x, u, lam) -> d2(lam'h)/d(x, u)2``."""
+        if self._hess is None:
+            x, u, lam = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu), ca.SX.sym("lam", self.nh)
+            H = ca.hessian(ca.dot(lam, self.h(x, u)), ca.vertcat(x, u))[0]
+            self._hess = ca.Function("h_hess", [x, u, lam], [H], ["x", "u", "lam"], ["hess"])
+        return self._hess
+
+
 @dataclass(frozen=True)
 class _Stage:
     """Index sets of one stage inside w and g."""
@@ -127,6 +162,7 @@ class _Stage:
     gap: np.ndarray  # rows of x_{k+1} - F(x_k, u_k) (k < N; at k = N the copy row x_c - x_N)
     x0: np.ndarray  # rows of x_0 - x0 (k = 0)
     ug: np.ndarray  # rows of G u_k
+    h: np.ndarray  # rows of h(x_k, u_k) (k < N)
     xb: np.ndarray  # rows of the state bounds of x_k (2 rows per component when soft)
 
 
@@ -152,6 +188,8 @@ class MultipleShootingOCP:
     Q, R, Qf : weights (nx, nx), (nu, nu), (nx, nx)
     u_con : (G, lo, hi) with lo <= G u <= hi, or None; rows with both bounds infinite dropped
     x_bounds : (lo, hi) over the state, +-inf where unbounded, or None
+    path : a :class:`PathConstraint` (or (h, lo, hi) with h a CasADi Function (x, u) -> (nh,))
+        imposed at stages 0..N-1, or None
     soft : soften the state bounds (bool, or a mask over the state)
     hard_bounds : "box" (hard state bounds as variable bounds, the default) or "rows"
     rho, rho_quad : linear (exact) and quadratic slack penalties (scalars)
@@ -162,7 +200,7 @@ class MultipleShootingOCP:
     """
 
     def __init__(self, model: StageModel | ca.Function, N: int, Q, R, Qf, *, u_con=None, x_bounds=None,
-                 soft=False, rho: float = 1e4, rho_quad: float = 0.0, hard_bounds: str = "box",
+                 path: PathConstraint | tuple | None = None, soft=False, rho: float = 1e4, rho_quad: float = 0.0, hard_bounds: str = "box",
                  compiled: bool | str = "all") -> None:
         if isinstance(N, bool) or int(N) != N or N < 1:
             raise ValueError(f"N must be a positive integer, got {N!r}")
@@ -202,6 +240,12 @@ class MultipleShootingOCP:
         self.i_soft = np.array([i for i in self.ib if soft_mask[i]], dtype=int)
         self.i_hard = np.array([i for i in self.ib if not soft_mask[i]], dtype=int)
         self.ns = len(self.i_soft)
+        if path is not None and not isinstance(path, PathConstraint):
+            path = PathConstraint(*path)
+        if path is not None and (path.nx, path.nu) != (nx, nu):
+            raise ValueError(f"path: h takes (x ({path.nx}), u ({path.nu})); the model has nx = {nx}, nu = {nu}")
+        self.path = path
+        self.nh = 0 if path is None else path.nh
         self.codegen: list[codegen.Build] = []
         self._fns: dict[str, ca.Function] = {}
         self._build()
@@ -215,19 +259,21 @@ class MultipleShootingOCP:
         ``F`` is the external that carries the library's derivatives."""
         if what in self._fns:
             return self._fns[what]
-        m = self.model
-        name = f"F_{m.key}"
+        m, h = self.model, self.path
+        name, h_name = f"F_{m.key}", f"h_{h.key}" if h else ""
         if what == "jac":
-            fns = [*_ad_functions(m, name, False), m.F_jac]
+            fns = [*_ad_functions(m, name, False), m.F_jac, *([*_ad_functions(h, h_name, False), h.h_jac] if h else [])]
         elif what == "hess":
-            fns = [*_ad_functions(m, name, True), m.hessian()]
+            fns = [*_ad_functions(m, name, True), m.hessian(), *([*_ad_functions(h, h_name, True), h.hessian()] if h else [])]
         else:  # pragma: no cover - internal
             raise ValueError(what)
         if self.compiled == "all" or (self.compiled == "first-order" and what == "jac"):
-            fns, build = codegen.compile_functions(f"ocp_{what}_{m.key}", fns)
+            fns, build = codegen.compile_functions(f"ocp_{what}_{m.key}" + (f"_h{h.key}" if h else ""), fns)
             self.codegen.append(build)
         out = {f.name(): f for f in fns}
         out["F"] = out[name]
+        if h:
+            out["h"] = out[h_name]
         self._fns[what] = out
         return out
 
@@ -249,7 +295,8 @@ class MultipleShootingOCP:
         self.n_w = off
         self.n_p = nx + (N + 1) * nx + N * nu
         w, p = ca.MX.sym("w", self.n_w), ca.MX.sym("p", self.n_p)
-        Xn = ca.MX.sym("Xn", nx, N)  # F(x_k, u_k), k < N: the only nonlinear part of g
+        Xn = ca.MX.sym("Xn", nx, N)  # F(x_k, u_k), k < N: with Hn the only nonlinear part of g
+        Hn = ca.MX.sym("Hn", self.nh, N)  # h(x_k, u_k), k < N
         x0 = p[:nx]
         Xr = ca.reshape(p[nx:nx + (N + 1) * nx], nx, N + 1)
         Ur = ca.reshape(p[nx + (N + 1) * nx:], nu, N)
@@ -288,6 +335,7 @@ class MultipleShootingOCP:
                 gap = _EMPTY
             r_x0 = add(X[0] - x0, 0.0, 0.0, True) if k == 0 else _EMPTY
             r_ug = add(ca.mtimes(G, U[k]), self.g_lo, self.g_hi, False) if (k < N and len(self.G)) else _EMPTY
+            r_h = add(Hn[:, k], self.path.lo, self.path.hi, False) if (k < N and self.nh) else _EMPTY
             xb = []
             if 1 <= k <= N:
                 if len(self.i_hard) and self.hard_bounds == "rows":
@@ -298,7 +346,7 @@ class MultipleShootingOCP:
                 if ns and len(dn):
                     xb.append(add(X[k][self.i_soft[dn].tolist()] + S[k][dn.tolist()],
                                   self.x_lo[self.i_soft[dn]], np.inf, False))
-            stages.append(_Stage(ix, iu, is_, gap, r_x0, r_ug, np.concatenate(xb) if xb else _EMPTY))
+            stages.append(_Stage(ix, iu, is_, gap, r_x0, r_ug, r_h, np.concatenate(xb) if xb else _EMPTY))
         self.stages, self.n_g = stages, row
         self.copy_stage = copy
         self.w_sym, self.p_sym = w, p
@@ -313,7 +361,7 @@ class MultipleShootingOCP:
             for st in stages[1:N + 1]:
                 self.lbx[st.x[self.i_hard]] = self.x_lo[self.i_hard]
                 self.ubx[st.x[self.i_hard]] = self.x_hi[self.i_hard]
-        self._g_of = ca.Function("g_of", [w, p, Xn], [ca.vertcat(*g)])  # linear in (w, p, Xn)
+        self._g_of = ca.Function("g_of", [w, p, Xn, Hn], [ca.vertcat(*g)])  # linear in (w, p, Xn, Hn)
         self.idx_x = np.stack([st.x for st in stages[:N + 1]])
         self.idx_u = np.stack([st.u for st in stages[:N]])
         self.idx_s = np.stack([st.s for st in stages[1:N + 1]]) if ns else np.zeros((N, 0), int)
@@ -352,7 +400,16 @@ class MultipleShootingOCP:
     def g_expr(self, F: ca.Function | None = None) -> ca.MX:
         """g(w, p) with the gaps from ``F`` (default: the compiled map), one mapped call."""
         F = F or self.F
-        return self._g_of(self.w_sym, self.p_sym, F.map(self.N)(self.Xw, self.Uw))
+        return self._g_of(self.w_sym, self.p_sym, F.map(self.N)(self.Xw, self.Uw), self._h_values())
+
+    def _h_values(self, per_stage: bool = False) -> ca.MX:
+        """h(x_k, u_k) of stages k < N as an (nh, N) MX: one mapped call of the compiled h,
+        or (``per_stage``, for fatrop's structure detection) N calls of the SX function."""
+        if not self.nh:
+            return ca.MX(0, self.N)
+        if per_stage:
+            return ca.horzcat(*[self.path.h(self.Xw[:, k], self.Uw[:, k]) for k in range(self.N)])
+        return self._library("jac")["h"].map(self.N)(self.Xw, self.Uw)
 
     @property
     def nlp(self) -> dict:
@@ -368,7 +425,7 @@ class MultipleShootingOCP:
         if "nlp_ad" not in self._fns:
             F = self._library("hess")["F"]
             gaps = ca.horzcat(*[F(self.Xw[:, k], self.Uw[:, k]) for k in range(self.N)])
-            self._fns["nlp_ad"] = {"g": self._g_of(self.w_sym, self.p_sym, gaps)}
+            self._fns["nlp_ad"] = {"g": self._g_of(self.w_sym, self.p_sym, gaps, self._h_values(per_stage=True))}
         return {"x": self.w_sym, "p": self.p_sym, "f": self.f_expr, "g": self._fns["nlp_ad"]["g"]}
 
     def _jacobian(self) -> tuple[ca.MX, ca.MX]:
@@ -382,10 +439,10 @@ class MultipleShootingOCP:
         F_jac = self._library("jac")["F_jac"]
         jsp = self.model.F_jac.sparsity_out(1)
         Xnext, Jall = F_jac.map(N)(self.Xw, self.Uw)  # (nx, N), (nx, N*(nx+nu))
-        Xn = ca.MX.sym("Xn", nx, N)
-        # constant part: d g / d w with the gaps' F values held (g is linear in w, p, Xn)
-        Jc = ca.DM(ca.Function("Jc", [w, p, Xn], [ca.jacobian(self._g_of(w, p, Xn), w)])(
-            np.zeros(self.n_w), np.zeros(self.n_p), np.zeros((nx, N))))
+        Xn, Hn = ca.MX.sym("Xn", nx, N), ca.MX.sym("Hn", self.nh, N)
+        # constant part: d g / d w with the gaps' F values held (g is linear in w, p, Xn, Hn)
+        Jc = ca.DM(ca.Function("Jc", [w, p, Xn, Hn], [ca.jacobian(self._g_of(w, p, Xn, Hn), w)])(
+            np.zeros(self.n_w), np.zeros(self.n_p), np.zeros((nx, N)), np.zeros((self.nh, N))))
         r, c = (np.asarray(a, int) for a in Jc.sparsity().get_triplet())
         rows, cols, srcs = [r], [c], [np.arange(len(r))]
         n_c = len(r)
@@ -394,15 +451,28 @@ class MultipleShootingOCP:
             st = self.stages[k]
             rows.append(st.gap[jr]); cols.append(np.concatenate([st.x, st.u])[jc])
             srcs.append(n_c + k * jsp.nnz() + np.arange(jsp.nnz()))
+        parts = [ca.DM(Jc.nonzeros()), -Jall.nz[:]]
+        if self.nh:  # + dh/d(x_k, u_k) into the path rows
+            Hval, HJall = self._library("jac")["h_jac"].map(N)(self.Xw, self.Uw)
+            hsp = self.path.h_jac.sparsity_out(1)
+            hr, hc = (np.asarray(a, int) for a in hsp.get_triplet())
+            n_f = n_c + N * jsp.nnz()
+            for k in range(N):
+                st = self.stages[k]
+                rows.append(st.h[hr]); cols.append(np.concatenate([st.x, st.u])[hc])
+                srcs.append(n_f + k * hsp.nnz() + np.arange(hsp.nnz()))
+            parts.append(ca.vec(HJall.nz[:]))
+        else:
+            Hval = ca.MX(0, N)
         rows_all, cols_all, src_all = np.concatenate(rows), np.concatenate(cols), np.concatenate(srcs)
         order = np.lexsort((rows_all, cols_all))  # CCS order: by column, then row
         rows_all, cols_all, src_all = rows_all[order], cols_all[order], src_all[order]
         sp = ca.Sparsity.triplet(self.n_g, self.n_w, rows_all.tolist(), cols_all.tolist())
         if sp.nnz() != len(rows_all):
             raise RuntimeError("MultipleShootingOCP: overlapping entries in the Jacobian assembly")
-        nz = ca.vertcat(ca.DM(Jc.nonzeros()), -Jall.nz[:])
+        nz = ca.vertcat(*parts)
         J = ca.MX(sp, nz[src_all.tolist()])
-        g = self._g_of(w, p, Xnext)
+        g = self._g_of(w, p, Xnext, Hval)
         self._fns["jac_g"] = {"g": g, "J": J}
         return g, J
 
@@ -455,6 +525,22 @@ class MultipleShootingOCP:
             dyn_sp = ca.Sparsity.triplet(self.n_w, self.n_w, r_d[o].tolist(), c_d[o].tolist())
             Hdyn = ca.MX(dyn_sp, -Hall.nz[:][s_d[o].tolist()])  # gap = x+ - F: minus; blocks disjoint
             sp_h = dyn_sp + Hc.sparsity()
+            if self.nh:  # + the curvature of lam_h'h, stage by stage
+                h_hess = self._library("hess")["h_hess"]
+                psp = self.path.hessian().sparsity_out(0)
+                pr_, pc_ = (np.asarray(a, int) for a in psp.get_triplet())
+                Lh = ca.horzcat(*[lam_g[st.h] for st in stages[:N]])
+                Hp_all = h_hess.map(N)(self.Xw, self.Uw, Lh)
+                r_p, c_p, s_p = [], [], []
+                for k in range(N):
+                    idx = np.concatenate([stages[k].x, stages[k].u])
+                    r_p.append(idx[pr_]); c_p.append(idx[pc_]); s_p.append(k * psp.nnz() + np.arange(psp.nnz()))
+                r_p, c_p, s_p = np.concatenate(r_p), np.concatenate(c_p), np.concatenate(s_p)
+                o = np.lexsort((r_p, c_p))
+                path_sp = ca.Sparsity.triplet(self.n_w, self.n_w, r_p[o].tolist(), c_p[o].tolist())
+                Hpath = ca.MX(path_sp, ca.vec(Hp_all.nz[:])[s_p[o].tolist()])
+                sp_h = sp_h + path_sp
+                Hdyn = ca.project(Hdyn, sp_h) + ca.project(Hpath, sp_h)
             H = ca.project(H, sp_h) + ca.project(Hdyn, sp_h)
         if triu:
             H = ca.triu(H)
@@ -466,7 +552,7 @@ class MultipleShootingOCP:
         """The stage sizes CasADi's HPIPM interface needs (``N``, ``nx``, ``nu``, ``ng``)."""
         return {"N": len(self.stages) - 1, "nx": [len(st.x) for st in self.stages],
                 "nu": [len(st.u) + len(st.s) for st in self.stages],
-                "ng": [len(st.x0) + len(st.ug) + len(st.xb) for st in self.stages]}
+                "ng": [len(st.x0) + len(st.ug) + len(st.h) + len(st.xb) for st in self.stages]}
 
     # ------------------------------------------------------------------ parameters
     def params(self, x0, X_ref, U_ref) -> np.ndarray:
@@ -543,11 +629,11 @@ class MultipleShootingOCP:
             lam_g = np.asarray(lam_g, float).ravel()
             lg = lam_g.copy()  # rows without a successor keep their own multipliers
             for k in range(N - 1):
-                for grp in ("gap", "ug", "xb"):
+                for grp in ("gap", "ug", "h", "xb"):
                     dst, src = getattr(st[k], grp), getattr(st[k + 1], grp)
                     if len(dst) and len(src) == len(dst):
                         lg[dst] = lam_g[src]
-            for grp in ("ug", "xb"):  # stage N-1's path rows from stage N's where they match
+            for grp in ("ug", "h", "xb"):  # stage N-1's path rows from stage N's where they match
                 dst, src = getattr(st[N - 1], grp), getattr(st[N], grp)
                 if len(dst) and len(src) == len(dst):
                     lg[dst] = lam_g[src]
@@ -620,28 +706,31 @@ def kkt_measures(w, g, grad_lag, lam_g, lam_x, lbg, ubg, lbx, ubx) -> tuple[floa
     return float(viol), dual, float(np.max(np.abs(comp), initial=0.0))
 
 
-def _ad_functions(m: StageModel, name: str, second_order: bool) -> list[ca.Function]:
-    """F named ``name`` with the derivative functions CasADi's external looks up by name
-    (``jac_<name>``, ``adj1_<name>`` and, with ``second_order``, ``jac_adj1_<name>``) on the
-    model's fast Jacobian and Hessian, so that CasADi's AD of an NLP calling F runs compiled
-    code. MX wrappers around the SX stage functions: each is generated once per library."""
-    nx, nu = m.nx, m.nu
+def _ad_functions(m: "StageModel | PathConstraint", name: str, second_order: bool) -> list[ca.Function]:
+    """The stage function of ``m`` (the map F or the path function h) named ``name`` with
+    the derivative functions CasADi's external looks up by name (``jac_<name>``,
+    ``adj1_<name>`` and, with ``second_order``, ``jac_adj1_<name>``) on the model's fast
+    Jacobian and Hessian, so that CasADi's AD of an NLP calling it runs compiled code. MX
+    wrappers around the SX stage functions: each is generated once per library."""
+    path = isinstance(m, PathConstraint)
+    f, f_jac, o = (m.h, m.h_jac, "h") if path else (m.F, m.F_jac, "xnext")
+    nx, nu, ny = m.nx, m.nu, f.size1_out(0)
     x, u = ca.MX.sym("x", nx), ca.MX.sym("u", nu)
-    out, lam = ca.MX.sym("out_xnext", nx), ca.MX.sym("adj_xnext", nx)
-    _, J = m.F_jac(x, u)
+    out, lam = ca.MX.sym(f"out_{o}", ny), ca.MX.sym(f"adj_{o}", ny)
+    _, J = f_jac(x, u)
     Jx, Ju = J[:, :nx], J[:, nx:]
-    fns = [ca.Function(name, [x, u], [m.F(x, u)], ["x", "u"], ["xnext"]),
-           ca.Function(f"jac_{name}", [x, u, out], [Jx, Ju], ["x", "u", "out_xnext"],
-                       ["jac_xnext_x", "jac_xnext_u"]),
-           ca.Function(f"adj1_{name}", [x, u, out, lam], [ca.mtimes(Jx.T, lam), ca.mtimes(Ju.T, lam)],
-                       ["x", "u", "out_xnext", "adj_xnext"], ["adj_x", "adj_u"])]
+    fns = [ca.Function(name, [x, u], [f(x, u)], ["x", "u"], [o]),
+           ca.Function(f"jac_{name}", [x, u, out], [Jx, Ju], ["x", "u", f"out_{o}"],
+                       [f"jac_{o}_x", f"jac_{o}_u"]),
+           ca.Function(f"adj1_{name}", [x, u, out, lam], [ca.densify(ca.mtimes(Jx.T, lam)), ca.densify(ca.mtimes(Ju.T, lam))],
+                       ["x", "u", f"out_{o}", f"adj_{o}"], ["adj_x", "adj_u"])]
     if second_order:
         H = m.hessian()(x, u, lam)
         oax, oau = ca.MX.sym("out_adj_x", nx), ca.MX.sym("out_adj_u", nu)
         fns.append(ca.Function(
             f"jac_adj1_{name}", [x, u, out, lam, oax, oau],
-            [H[:nx, :nx], H[:nx, nx:], ca.MX(nx, nx), Jx.T, H[nx:, :nx], H[nx:, nx:], ca.MX(nu, nx), Ju.T],
-            ["x", "u", "out_xnext", "adj_xnext", "out_adj_x", "out_adj_u"],
-            ["jac_adj_x_x", "jac_adj_x_u", "jac_adj_x_out_xnext", "jac_adj_x_adj_xnext",
-             "jac_adj_u_x", "jac_adj_u_u", "jac_adj_u_out_xnext", "jac_adj_u_adj_xnext"]))
+            [H[:nx, :nx], H[:nx, nx:], ca.MX(nx, ny), Jx.T, H[nx:, :nx], H[nx:, nx:], ca.MX(nu, ny), Ju.T],
+            ["x", "u", f"out_{o}", f"adj_{o}", "out_adj_x", "out_adj_u"],
+            ["jac_adj_x_x", "jac_adj_x_u", f"jac_adj_x_out_{o}", f"jac_adj_x_adj_{o}",
+             "jac_adj_u_x", "jac_adj_u_u", f"jac_adj_u_out_{o}", f"jac_adj_u_adj_{o}"]))
     return fns

@@ -77,3 +77,12 @@ def test_completed_thesis_runs_are_not_flagged(scenario, controller):
     tr = simulate(inst, make_controller(controller, inst))
     assert tr.status == "completed", tr.message
     assert tr.n_steps == inst.n_steps
+
+
+def test_tensions_hold_the_payload_at_the_trim(system):
+    """Statics, independent of the Newton-law formula: at the trim the cable forces T_k rho_k
+    on the payload balance its weight."""
+    x, u = system.trim()
+    T, rho = system.tensions(x, u), system.cable_directions(x)
+    np.testing.assert_allclose(T @ rho, [0.0, 0.0, system.payload_mass * system.g], atol=1e-9)
+    assert np.all(T > 0)

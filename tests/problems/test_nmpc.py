@@ -57,7 +57,7 @@ def test_registered_backends_and_schema():
     nlp = solvers.available_backends("nlp")
     assert {"casadi/ipopt", "casadi/fatrop", "casadi/sqpmethod+hpipm"} <= set(nlp)
     assert CONTROLLERS["nmpc"].supported_backends(["osqp"]) == nlp
-    assert CONTROLLERS["nmpc_rti"].supported_backends([]) == [b for b in nlp if "sqpmethod+" in b]
+    assert CONTROLLERS["nmpc_rti"].supported_backends([]) == [b for b in nlp if "sqpmethod+" in b or "sqp_rti" in b]
     with pytest.raises(ValueError, match="hessian"):
         CONTROLLERS["nmpc"].check_arguments(options={"hessian": "bfgs"})
     with pytest.raises(ValueError, match="unknown option"):
@@ -65,9 +65,9 @@ def test_registered_backends_and_schema():
 
 
 def test_bad_backends_are_refused(inst):
-    with pytest.raises(ValueError, match="unknown NLP backend"):
+    with pytest.raises(ValueError, match="nmpc needs an NLP backend, got 'osqp'; available here: casadi/ipopt"):
         make_controller("nmpc", inst, backend="osqp")
-    with pytest.raises(ValueError, match="sqpmethod"):
+    with pytest.raises(ValueError, match="takes real-time iterations, got 'casadi/ipopt'.*sqpmethod"):
         make_controller("nmpc_rti", inst, backend="casadi/ipopt")
     with pytest.raises(ValueError, match="Gauss-Newton"):
         make_controller("nmpc_rti", inst, backend="casadi/sqpmethod+piqp", hessian="exact")
@@ -296,3 +296,33 @@ def test_closed_loop_smoke(inst):
     tr = simulate(inst, ctl, n_steps=10)
     assert tr.status == "completed" and run_metrics(inst, tr)["n_failures"] == 0
     assert np.all(np.isfinite(tr.solves["solve_time"])) and ctl.setup_time > 0
+
+
+def test_tension_rows_keep_the_table_52_approach_taut():
+    """Table 5.2's far start, two quads, RTI: without the cable-tension rows the plan brakes
+    with the cables slack and the plant leaves the model's domain (measured: step 32; 44 on
+    the nominal plant, 30 on the eight); with them every step's plant tensions stay
+    positive. The rows are the plant's own tensions (PayloadSystem.f_tensions) at the
+    trim's floor; the plant here is the mismatched one of Table 5.2 (payload +20 %)."""
+    from bench.sim import simulate
+    from problems.nmpc_problem import tension_constraint
+    from problems.scenarios import get_scenario
+
+    inst = get_scenario("t5.2-spiral").build()
+    s = inst.system
+    pc = tension_constraint(s, inst.trim, 0.1)
+    np.testing.assert_allclose(pc.lo, 0.1 * s.tensions(*inst.trim))
+    x, u = inst.x0, inst.trim.u
+    np.testing.assert_allclose(np.asarray(pc.h(x, u)).ravel(), s.tensions(x, u), rtol=1e-12)
+    runs = {}
+    for taut in (False, True):
+        ctl = make_controller("nmpc_rti", inst, backend="casadi/sqpmethod+piqp", cable_tension=taut)
+        try:
+            runs[taut] = simulate(inst, ctl, n_steps=45)
+        finally:
+            ctl.close()
+    assert runs[False].status == "diverged" and "slack" in runs[False].message
+    tr = runs[True]
+    assert tr.status == "completed", tr.message
+    T = np.array([inst.plant.tensions(x, u) for x, u in zip(tr.x[1:], tr.u_applied)])
+    assert T.min() > 0
