@@ -60,7 +60,10 @@ def run_metrics(inst: ScenarioInstance, trace: Trace) -> dict:
     out["control_effort"] = float(np.sum(du**2) * inst.dt)  # integral of |u - u_ref|^2
     out["max_state_violation"] = _stat(inst.state_violation(X), np.max) if len(X) else float("nan")
     out["max_input_violation"] = _stat(inst.actuators.violation(trace.u_applied).max(axis=-1, initial=0), np.max)
-    out["max_input_violation_cmd"] = _stat(inst.actuators.violation(trace.u_cmd).max(axis=-1, initial=0), np.max)
+    cmd_violation = inst.actuators.violation(trace.u_cmd).max(axis=-1, initial=0)
+    out["max_input_violation_cmd"] = _stat(cmd_violation, np.max)
+    # steps whose command lay beyond a rotor limit (clipped by the plant when it saturates)
+    out["n_saturated_steps"] = int(np.sum(cmd_violation > 1e-9))
     out["max_rotor_speed"] = _stat(np.abs(inst.actuators.rotor_speeds(trace.u_applied)), np.max)
     out["n_solves"] = int(np.sum(trace.n_solves))
     out.update(failure_counts(trace.solve_verdict, trace.solve_status))

@@ -328,10 +328,11 @@ def _ordering(sc, canon: dict, store: Store | None, table: str, orderings: list)
             basis = f"the first {(n - 1) * sc.dt:g} s, common to these runs (the thesis' values cover {sc.duration:g} s)"
     if len(ours) < 2:
         return "(ordering not comparable: no common stretch of the runs)"
-    return "Ordering by mean RMSE over the axes: " + _verdict(sc, th_mean, ours, basis, table, orderings)
+    return "Ordering by mean RMSE over the axes: " + _verdict(sc, th_mean, ours, basis, table, orderings, canon)
 
 
-def _verdict(sc, th_mean: dict, ours: dict, basis: str, table: str, orderings: list) -> str:
+def _verdict(sc, th_mean: dict, ours: dict, basis: str, table: str, orderings: list,
+             canon: dict | None = None) -> str:
     """Compare the thesis' ordering of the controllers with the suite's (mean RMSE ``ours``
     over ``basis``), record it in ``orderings`` and say whether it holds."""
     t_order, s_order = sorted(ours, key=th_mean.get), sorted(ours, key=ours.get)
@@ -339,8 +340,32 @@ def _verdict(sc, th_mean: dict, ours: dict, basis: str, table: str, orderings: l
     orderings.append({"table": table, "scenario": sc.name, "thesis": t_order, "suite": s_order,
                       "holds": holds, "basis": basis})
     vals = ", ".join(f"{c} {ours[c]:.4f}" for c in s_order)
-    return (f"thesis {' < '.join(t_order)}; suite {' < '.join(s_order)} ({vals}; over {basis}) — "
+    text = (f"thesis {' < '.join(t_order)}; suite {' < '.join(s_order)} ({vals}; over {basis}) — "
             f"**{'holds' if holds else 'does not hold'}**.")
+    return text if holds or canon is None else f"{text} {_why_not(sc, canon, t_order, basis == 'full duration')}"
+
+
+def _why_not(sc, canon: dict, t_order: list, per_axis: bool = True) -> str:
+    """What was measured where an ordering does not hold: the runs that did not complete
+    (status, step, message), then (full-duration metrics) per axis the pairs the suite
+    orders against the thesis."""
+    facts = []
+    for c in t_order:
+        r = canon.get(c)
+        if r is not None and r.get("status") != "completed":
+            msg = str(r.get("message") or "").strip()
+            facts.append(f"{c} {r.get('status')} at step {int(_num0(r.get('n_steps')))}"
+                         + (f" ({msg[:160]})" if msg else ""))
+    for i, a in enumerate(t_order if per_axis else []):
+        for b in t_order[i + 1:]:  # the thesis has a before b
+            ra, rb = canon.get(a), canon.get(b)
+            if ra is None or rb is None:
+                continue
+            axes = [ax for ax in "xyz" if float(_num0(ra.get(f"rmse_{ax}"))) > float(_num0(rb.get(f"rmse_{ax}")))]
+            if axes:
+                facts.append(f"{b} beats {a} in " + ", ".join(
+                    f"{ax} ({float(rb.get(f'rmse_{ax}')):.4f} vs {float(ra.get(f'rmse_{ax}')):.4f} m)" for ax in axes))
+    return ("Measured: " + "; ".join(facts) + ".") if facts else ""
 
 
 def _window_ordering(sc, canon: dict, name: str, t0: float, t1: float, table: str, orderings: list) -> str:

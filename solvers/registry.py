@@ -93,9 +93,16 @@ def available_backends(kind: str = "qp") -> list[str]:
     return names
 
 
+def accepts(name: str) -> str:
+    """What backend ``name`` solves: "qp" (any QP: a qpsolvers.Problem, a ParametricQP or
+    an LQData), "lq" (stage-structured LQ problems only: an LQData or a ParametricQP) or
+    "nlp" (a MultipleShootingOCP)."""
+    return getattr(factory(name), "accepts", "qp")
+
+
 def is_nlp(name: str) -> bool:
     """Whether ``name`` is an NLP backend (its sessions solve OCPs, not QPs)."""
-    return getattr(factory(name), "accepts", "qp") == "nlp"
+    return accepts(name) == "nlp"
 
 
 def register(name: str, factory: Factory, *, replace: bool = False) -> None:

@@ -275,6 +275,8 @@ def _same_lq_structure(a: Any, b: Any) -> bool:
     """Whether two LQData compile to the same matrices and bounds."""
     for name in _LQ_STRUCTURE:
         u, v = getattr(a, name), getattr(b, name)
+        if u is v:  # the same arrays (an LQTracking reuses its stacks): nothing to compare
+            continue
         if (u is None) != (v is None) or (u is not None and not np.array_equal(u, v)):
             return False
     return True

@@ -511,42 +511,40 @@ class MultipleShootingOCP:
         H = lam_f * Hc
         if kind == "exact":
             N, stages = self.N, self.stages
-            F_hess = self._library("hess")["F_hess"]
-            hsp = self.model.hessian().sparsity_out(0)
-            hr, hc = (np.asarray(a, int) for a in hsp.get_triplet())
             Lgap = ca.horzcat(*[lam_g[st.gap] for st in stages[:N]])
-            Hall = F_hess.map(N)(self.Xw, self.Uw, Lgap)  # (nxu, N*nxu): N copies of hsp
-            r_d, c_d, s_d = [], [], []
-            for k in range(N):
-                idx = np.concatenate([stages[k].x, stages[k].u])
-                r_d.append(idx[hr]); c_d.append(idx[hc]); s_d.append(k * hsp.nnz() + np.arange(hsp.nnz()))
-            r_d, c_d, s_d = np.concatenate(r_d), np.concatenate(c_d), np.concatenate(s_d)
-            o = np.lexsort((r_d, c_d))
-            dyn_sp = ca.Sparsity.triplet(self.n_w, self.n_w, r_d[o].tolist(), c_d[o].tolist())
-            Hdyn = ca.MX(dyn_sp, -Hall.nz[:][s_d[o].tolist()])  # gap = x+ - F: minus; blocks disjoint
-            sp_h = dyn_sp + Hc.sparsity()
-            if self.nh:  # + the curvature of lam_h'h, stage by stage
-                h_hess = self._library("hess")["h_hess"]
-                psp = self.path.hessian().sparsity_out(0)
-                pr_, pc_ = (np.asarray(a, int) for a in psp.get_triplet())
+            # gap = x+ - F: the map's curvature enters with a minus
+            terms = [self._stage_hessians(self._library("hess")["F_hess"], self.model.hessian(), Lgap, -1.0)]
+            if self.nh:  # the path rows h(x_k, u_k): plus lam_h'h''
                 Lh = ca.horzcat(*[lam_g[st.h] for st in stages[:N]])
-                Hp_all = h_hess.map(N)(self.Xw, self.Uw, Lh)
-                r_p, c_p, s_p = [], [], []
-                for k in range(N):
-                    idx = np.concatenate([stages[k].x, stages[k].u])
-                    r_p.append(idx[pr_]); c_p.append(idx[pc_]); s_p.append(k * psp.nnz() + np.arange(psp.nnz()))
-                r_p, c_p, s_p = np.concatenate(r_p), np.concatenate(c_p), np.concatenate(s_p)
-                o = np.lexsort((r_p, c_p))
-                path_sp = ca.Sparsity.triplet(self.n_w, self.n_w, r_p[o].tolist(), c_p[o].tolist())
-                Hpath = ca.MX(path_sp, ca.vec(Hp_all.nz[:])[s_p[o].tolist()])
-                sp_h = sp_h + path_sp
-                Hdyn = ca.project(Hdyn, sp_h) + ca.project(Hpath, sp_h)
-            H = ca.project(H, sp_h) + ca.project(Hdyn, sp_h)
+                terms.append(self._stage_hessians(self._library("hess")["h_hess"], self.path.hessian(), Lh, 1.0))
+            sp_h = Hc.sparsity()
+            for T in terms:
+                sp_h = sp_h + T.sparsity()
+            H = ca.project(H, sp_h)
+            for T in terms:
+                H = H + ca.project(T, sp_h)
         if triu:
             H = ca.triu(H)
         fn = ca.Function("nlp_hess_l", [w, p, lam_f, lam_g], [H], ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
         self._fns[key] = {"f": fn}
         return fn
+
+    def _stage_hessians(self, fn: ca.Function, pattern: ca.Function, lam: ca.MX, sign: float) -> ca.MX:
+        """``sign * sum_k d2(lam_k'f)/d(x_k, u_k)2`` scattered into the NLP's (w, w) pattern
+        from one mapped call of the stage Hessian ``fn`` (per-stage sparsity that of
+        ``pattern``'s output); the stage blocks are disjoint."""
+        N, stages = self.N, self.stages
+        hsp = pattern.sparsity_out(0)
+        hr, hc = (np.asarray(a, int) for a in hsp.get_triplet())
+        H_all = fn.map(N)(self.Xw, self.Uw, lam)  # N copies of hsp side by side
+        rows, cols, srcs = [], [], []
+        for k in range(N):
+            idx = np.concatenate([stages[k].x, stages[k].u])
+            rows.append(idx[hr]); cols.append(idx[hc]); srcs.append(k * hsp.nnz() + np.arange(hsp.nnz()))
+        rows, cols, srcs = np.concatenate(rows), np.concatenate(cols), np.concatenate(srcs)
+        o = np.lexsort((rows, cols))
+        sp_ = ca.Sparsity.triplet(self.n_w, self.n_w, rows[o].tolist(), cols[o].tolist())
+        return ca.MX(sp_, sign * ca.vec(H_all.nz[:])[srcs[o].tolist()])
 
     def hpipm_structure(self) -> dict:
         """The stage sizes CasADi's HPIPM interface needs (``N``, ``nx``, ``nu``, ``ng``)."""

@@ -179,3 +179,40 @@ def test_bad_arguments_raise():
         LQTracking(inst, 10, Nc=3, blocks=[5, 5])
     with pytest.raises(ValueError, match="form"):
         LQTracking(inst, 10).qp("dense")
+
+
+def test_cable_tension_rows_are_the_linearised_tensions(disturbed):
+    """The taut-cable rows (``tension_floor``): their coefficients are the tensions'
+    derivatives at the trim (central differences of PayloadSystem.tensions), soft, after the
+    hard rotor rows; a plan of the constrained QP keeps every linearised tension above the
+    floor, and the sparse and condensed forms agree on it."""
+    from problems.lq_tracking import tension_linearisation
+
+    inst, s = disturbed, disturbed.system
+    xt, ut = inst.trim
+    Tx, Tu, T0 = tension_linearisation(s, xt, ut)
+    np.testing.assert_allclose(T0, s.tensions(xt, ut), rtol=1e-12)
+    eps = 1e-6
+    for j in range(s.nx):
+        e = np.zeros(s.nx); e[j] = eps
+        np.testing.assert_allclose(Tx[:, j], (s.tensions(xt + e, ut) - s.tensions(xt - e, ut)) / (2 * eps),
+                                   atol=1e-6)
+    for j in range(s.nu):
+        e = np.zeros(s.nu); e[j] = eps
+        np.testing.assert_allclose(Tu[:, j], (s.tensions(xt, ut + e) - s.tensions(xt, ut - e)) / (2 * eps),
+                                   atol=1e-6)
+    plain, taut = LQTracking(inst, 20), LQTracking(inst, 20, tension_floor=0.9)
+    nq = s.n_quads
+    assert taut.lq.D.shape[1] == plain.lq.D.shape[1] + nq
+    np.testing.assert_array_equal(taut.lq.soft_cd, [False] * plain.lq.D.shape[1] + [True] * nq)
+    x = inst.x0
+    Xs = []
+    for form in ("sparse", "condensed"):
+        X, U = taut.unpack(_solve(taut.problem(0, x, form)).x, form, x=x)
+        T_lin = T0 + (X[:-1] - xt) @ Tx.T + (U - ut) @ Tu.T
+        assert T_lin.min() >= 0.9 * T0.min() - 1e-6  # the floor holds (no slack needed here)
+        Xs.append(X)
+    np.testing.assert_allclose(Xs[0], Xs[1], atol=1e-6)
+    X0, U0 = plain.unpack(_solve(plain.problem(0, x)).x, x=x)
+    T_free = T0 + (X0[:-1] - xt) @ Tx.T + (U0 - ut) @ Tu.T
+    assert T_free.min() < 0.9 * T0.min() - 1e-3  # the rows change the plan

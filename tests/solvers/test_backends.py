@@ -8,9 +8,10 @@ import scipy.sparse as sp
 
 from solvers import PROFILES, Status, available_backends, solve
 from solvers.lq import LQData
+from solvers.registry import accepts
 from solvers.metrics import kkt_qp
 
-QP_BACKENDS = [b for b in available_backends() if b != "riccati"]
+QP_BACKENDS = [b for b in available_backends() if accepts(b) == "qp"]  # generic QPs here
 
 # Backends whose own stopping rules do not imply qpsolvers' residuals at "mid", measured
 # here on kkt_qp problems: they must return a point they call optimal, and success() must

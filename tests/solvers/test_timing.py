@@ -13,9 +13,10 @@ import scipy.sparse as sp
 
 from solvers import Status, available_backends, open_session, solve
 from solvers.lq import LQData
+from solvers.registry import accepts
 from solvers.metrics import kkt_qp
 
-QP_BACKENDS = [b for b in available_backends() if b != "riccati"]
+QP_BACKENDS = [b for b in available_backends() if accepts(b) == "qp"]  # generic QPs here
 UNIT_FLOOR = 1e-6  # s: see the module docstring
 
 
