@@ -19,8 +19,8 @@ zero value is seen too:
 - state-bound violation: floor 1e-7 (SI: m, rad, m/s), rtol 1 %; rotor-limit violation of
   the applied inputs: floor 1e-9 N (the plant clips them: rounding, 1e-15 N, is all there
   is), rtol 1 %;
-- failed solves: exact (the runs are deterministic: the same code on the same inputs fails
-  the same solves).
+- failed solves and steps whose command was clipped at a rotor limit: exact (the runs are
+  deterministic: the same code on the same inputs fails and saturates the same steps).
 
 Measured (``tests/bench/test_check_tolerances.py``): the runs are bit-identical run to run;
 the stored baseline's 9 significant digits round the values by at most 5e-9 of each; moving
@@ -47,7 +47,7 @@ TOLERANCES: dict[str, tuple[float, float]] = {  # metric -> (floor, rtol): |new 
     "rmse_x": (1e-7, 0.01), "rmse_y": (1e-7, 0.01), "rmse_z": (1e-7, 0.01),
     "max_tracking_error": (1e-7, 0.01),
     "max_state_violation": (1e-7, 0.01), "max_input_violation": (1e-9, 0.01),
-    "n_failures": (0.0, 0.0),
+    "n_failures": (0.0, 0.0), "n_saturated_steps": (0.0, 0.0),
 }
 INFO = ("wall_time", "spec")  # never compared: the run's wall time (for test budgets) and its spec
 BASELINE_COLUMNS = ID_COLUMNS + EXACT + tuple(TOLERANCES) + INFO

@@ -48,7 +48,7 @@ TABLE_DURATION = 2.0  # s: thesis-table runs of optimisation-based controllers i
 #   (2 s = the report's shortest stretch on which it compares a table's orderings, MIN_COMMON)
 DEFAULT_TIME_LIMIT = 10.0  # s per table / system run of the default suite (2 s of closed loop: 5 x
 #   real time, setup included)
-BASELINE_TIME_LIMIT = 15.0  # s per baseline run
+BASELINE_TIME_LIMIT = 60.0  # s per baseline run: the two-quad NMPC (IPOPT, taut-cable rows, far start) needs ~40 s
 SHORT_TIME_LIMIT = 5.0  # s per backend-sweep run of the default suite (30 steps at N = 10): a backend
 #   slower than that averages > 8 control periods per step plus setup, and is recorded as a timeout
 SKIP_AFTER_TIMEOUTS = 2  # default suite: a backend that timed out this often is skipped for the rest

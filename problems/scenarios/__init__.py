@@ -81,7 +81,12 @@ class Scenario:
     reference_mode: str = "hover"
     # state bounds in the units they are printed in: positions m, angles deg: name -> (lo, hi)
     state_bounds: dict = field(default_factory=dict)
-    rotor_limits: bool = True  # saturate the plant at the rotor limits; MPC constrains them
+    # saturate the plant at the rotor limits (MPC constrains them). The thesis states limits
+    # for chapter 5 only; the suite keeps them on every plant as the physical actuator, and
+    # measured that they never engage in chapters 4 and 6: no clipped step in any of the 16
+    # thesis runs of Tables 4.2-4.4 and 6.1 at full duration (metric n_saturated_steps, kept
+    # in the regression baseline so that a change is seen)
+    rotor_limits: bool = True
     disturbances: tuple[Disturbance, ...] = ()
     controllers: tuple[str, ...] = ()  # the controllers the thesis compares here
     thesis: dict = field(default_factory=dict)  # controller -> (rmse_x, rmse_y, rmse_z) as printed

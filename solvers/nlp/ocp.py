@@ -200,8 +200,8 @@ class MultipleShootingOCP:
     """
 
     def __init__(self, model: StageModel | ca.Function, N: int, Q, R, Qf, *, u_con=None, x_bounds=None,
-                 path: PathConstraint | tuple | None = None, soft=False, rho: float = 1e4, rho_quad: float = 0.0, hard_bounds: str = "box",
-                 compiled: bool | str = "all") -> None:
+                 path: PathConstraint | tuple | None = None, soft=False, rho: float = 1e4,
+                 rho_quad: float = 0.0, hard_bounds: str = "box", compiled: bool | str = "all") -> None:
         if isinstance(N, bool) or int(N) != N or N < 1:
             raise ValueError(f"N must be a positive integer, got {N!r}")
         self.model = model if isinstance(model, StageModel) else StageModel(model)
@@ -262,9 +262,11 @@ class MultipleShootingOCP:
         m, h = self.model, self.path
         name, h_name = f"F_{m.key}", f"h_{h.key}" if h else ""
         if what == "jac":
-            fns = [*_ad_functions(m, name, False), m.F_jac, *([*_ad_functions(h, h_name, False), h.h_jac] if h else [])]
+            fns = [*_ad_functions(m, name, False), m.F_jac]
+            fns += [*_ad_functions(h, h_name, False), h.h_jac] if h else []
         elif what == "hess":
-            fns = [*_ad_functions(m, name, True), m.hessian(), *([*_ad_functions(h, h_name, True), h.hessian()] if h else [])]
+            fns = [*_ad_functions(m, name, True), m.hessian()]
+            fns += [*_ad_functions(h, h_name, True), h.hessian()] if h else []
         else:  # pragma: no cover - internal
             raise ValueError(what)
         if self.compiled == "all" or (self.compiled == "first-order" and what == "jac"):

@@ -3,7 +3,8 @@ two quads, N = 50 (t5.2-spiral). Group ``nmpc-stage/two``: one mapped evaluation
 discrete map's Jacobian over the 50 stages (divide by 50 for per stage) for each
 formulation (CasADi's AD of RK4(solve(M, r)), the pre-move model; the variational RK4 with
 the LDL mass-matrix solve, the suite's model) in the virtual machine and compiled; group
-``nmpc-rti/two``: one RTI step (linearisation + QP) per QP plugin. The first run of the
+``nmpc-rti/two``: one RTI step (linearisation + QP) per backend that takes them
+(casadi/sqpmethod+<qp>, acados/sqp_rti). The first run of the
 compiled cases builds the stage library (tens of seconds; cached on disk after)."""
 from __future__ import annotations
 
@@ -54,15 +55,24 @@ def test_stage_jacobian(benchmark, spiral, formulation):
     benchmark.pedantic(mapped, args=(X, U), rounds=20, iterations=1, warmup_rounds=1)
 
 
-@pytest.mark.parametrize("qp", ["hpipm", "piqp"])
-def test_rti_step(benchmark, spiral, qp):
+def _rti_backends() -> list[str]:
+    from problems.controllers.nmpc import _nlp_backends
+
+    return _nlp_backends(rti=True)  # casadi/sqpmethod+<qp>, and acados/sqp_rti once set up
+
+
+@pytest.mark.parametrize("backend", _rti_backends())
+def test_rti_step(benchmark, spiral, backend):
+    """One RTI step from the verified initial plan, every backend on the same iterate: the
+    acados row is the peer the suite's CasADi RTI is measured against."""
     from problems.controllers import make_controller
     from solvers.nlp.casadi_nlp import NLPWarmStart
 
-    ctl = make_controller("nmpc_rti", spiral, backend=f"casadi/sqpmethod+{qp}")
+    ctl = make_controller("nmpc_rti", spiral, backend=backend)
     Xr, Ur = spiral.ref_window(0, N + 1)
     problem = ctl.ocp.problem(spiral.x0, Xr, Ur[:N])
     start = ctl.session.initial_plan(problem)
     warm = NLPWarmStart(start.x, start.y, start.z_box)
     benchmark.group = "nmpc-rti/two"
-    benchmark.pedantic(ctl.session.rti_step, args=(problem, warm), rounds=5, iterations=1, warmup_rounds=1)
+    benchmark.extra_info.update(backend=backend, path_rows=int(ctl.ocp.nh))
+    benchmark.pedantic(ctl.session.rti_step, args=(problem, warm), rounds=10, iterations=1, warmup_rounds=1)
