@@ -196,8 +196,11 @@ def _build(final: Path, name: str, structure: dict, make_ocp, functions, t0: flo
         with contextlib.redirect_stdout(io.StringIO()):
             ocp_formulation_json_dump(ocp, simulink_opts=None, json_file=json_file)
             ocp_render_templates(ocp, json_file)
+        lib_dir = str(install.locate()[0].source_dir / "lib")  # for the linker: libacados' own dependencies
+        env = dict(os.environ, LD_LIBRARY_PATH=os.pathsep.join(
+            p for p in (lib_dir, os.environ.get("LD_LIBRARY_PATH", "")) if p))
         proc = subprocess.run(["make", "ocp_shared_lib"], cwd=tmp, capture_output=True, text=True,
-                              timeout=BUILD_TIMEOUT)
+                              timeout=BUILD_TIMEOUT, env=env)
         if proc.returncode != 0:
             tail = (proc.stderr or proc.stdout).strip().splitlines()[-5:]
             raise RuntimeError(f"building the acados solver failed (make exit code {proc.returncode}): "

@@ -68,3 +68,31 @@ def test_concurrent_builds_build_once_and_later_processes_only_load(tmp_path):
     assert again["built"] is False and again["path"] == str(solver_dir)
     assert {p: p.stat().st_mtime_ns for p in solver_dir.rglob("*")} == before  # nothing regenerated
     assert lib in before
+
+
+#: one process, both HPIPMs: an acados solve (the wheel's HPIPM) and a casadi/hpipm solve
+#: (casadi's own HPIPM, same soname upstream) of the same LQ problem, in the order given
+_BOTH_HPIPMS = """
+import sys, solvers
+from problems.lq_tracking import LQTracking
+from problems.scenarios import get_scenario
+inst = get_scenario("t5.1-eight").build()
+lq = LQTracking(inst, 10).lq_at(0, inst.x0)  # the LMPC's problem: rotor rows, soft bounds
+f = []
+for backend in sys.argv[1].split(","):
+    res = solvers.solve(lq, backend, "mid")
+    assert res.success("mid"), (backend, res.status, res.message)
+    f.append(res.objective)
+print(abs(f[0] - f[1]) / max(1.0, abs(f[0])))
+"""
+
+
+@pytest.mark.parametrize("order", ["acados/hpipm,casadi/hpipm", "casadi/hpipm,acados/hpipm"])
+def test_casadis_hpipm_and_acados_share_a_process(order):
+    """Before the set-up renamed the wheel's HPIPM and loaded it locally, casadi/hpipm died
+    with SIGSEGV after an acados solve in the same process (measured in the full test run):
+    casadi's plugin resolved its HPIPM calls to the wheel's build. Both orders, in fresh
+    processes; both optima agree."""
+    r = _python(_BOTH_HPIPMS, order)
+    assert r.returncode == 0, f"exit {r.returncode}: {r.stderr[-1500:]}"
+    assert float(r.stdout.strip().splitlines()[-1]) < 1e-5
