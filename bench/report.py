@@ -323,11 +323,11 @@ def _ordering(sc, canon: dict, store: Store | None, table: str, orderings: list)
             n = min(len(t["x"]) for t in traces.values())
             if (n - 1) * sc.dt < MIN_COMMON:
                 return (f"(ordering not comparable: the runs share only {(n - 1) * sc.dt:g} s; "
-                        f"at least {MIN_COMMON:g} s are needed)")
+                        f"at least {MIN_COMMON:g} s are needed) " + _why_not(sc, canon, list(cands), False))
             ours = {c: _window_rmse(t, n) for c, t in traces.items()}
             basis = f"the first {(n - 1) * sc.dt:g} s, common to these runs (the thesis' values cover {sc.duration:g} s)"
     if len(ours) < 2:
-        return "(ordering not comparable: no common stretch of the runs)"
+        return "(ordering not comparable: no common stretch of the runs) " + _why_not(sc, canon, list(cands), False)
     return "Ordering by mean RMSE over the axes: " + _verdict(sc, th_mean, ours, basis, table, orderings, canon)
 
 
@@ -375,7 +375,8 @@ def _window_ordering(sc, canon: dict, name: str, t0: float, t1: float, table: st
             for c, r in canon.items() if c in th_mean}
     ours = {c: v for c, v in ours.items() if np.isfinite(v)}
     if len(ours) < 2:
-        return f"(ordering over the {name} window not comparable: fewer than two runs reach {t1:g} s)"
+        return (f"(ordering over the {name} window not comparable: fewer than two runs reach {t1:g} s) "
+                + _why_not(sc, canon, [c for c in canon if c in th_mean], False))
     return f"Over the {name} window: " + _verdict(sc, th_mean, ours, f"{t0:g}-{t1:g} s", table, orderings)
 
 

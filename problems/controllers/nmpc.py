@@ -97,18 +97,14 @@ NMPC_SCHEMA: dict[str, Option] = {
 }
 
 
-def _takes_rti_steps(name: str) -> bool:
-    from solvers import factory
-
-    return factory(name).takes_rti_steps(name)
-
-
 def _nlp_backends(rti: bool) -> list[str]:
-    """The NLP backends installed here (``solvers.available_backends("nlp")``); for RTI the
-    ones that take real-time iterations (casadi/sqpmethod+<qp>, acados/sqp_rti)."""
-    from solvers import available_backends
+    """The NLP backends installed here (``solvers.available_backends("nlp")``) that solve to
+    convergence (nmpc: not acados/sqp_rti), or for RTI the ones that take real-time
+    iterations (casadi/sqpmethod+<qp>, acados/sqp_rti); each backend class says which."""
+    from solvers import available_backends, factory
 
-    return [name for name in available_backends("nlp") if not rti or _takes_rti_steps(name)]
+    want = "takes_rti_steps" if rti else "solves_to_convergence"
+    return [name for name in available_backends("nlp") if getattr(factory(name), want)(name)]
 
 
 class NMPCController(Controller):

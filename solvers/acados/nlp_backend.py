@@ -229,6 +229,11 @@ class AcadosNLPBackend:
         """Whether backend ``name`` takes real-time iterations (``rti_step``): acados/sqp_rti."""
         return parse(name)[0] == "sqp_rti"
 
+    @staticmethod
+    def solves_to_convergence(name: str) -> bool:
+        """Whether backend ``name`` solves an OCP to convergence (``solve``): acados/sqp."""
+        return parse(name)[0] == "sqp"
+
     def __init__(self, name: str, profile: Profile, time_limit: float | None = None, *,
                  hessian: str | None = None, max_iter: int | None = None,
                  solver_options: dict | None = None) -> None:

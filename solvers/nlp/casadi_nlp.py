@@ -186,6 +186,11 @@ class NLPBackend:
         whose QP solver takes the Gauss-Newton step."""
         return parse(name)[0] == "sqpmethod"
 
+    @staticmethod
+    def solves_to_convergence(name: str) -> bool:
+        """Every CasADi NLP backend solves an OCP to convergence."""
+        return True
+
     def __init__(self, name: str, profile: Profile, time_limit: float | None = None, *,
                  hessian: str | None = None, max_iter: int | None = None,
                  solver_options: dict | None = None) -> None:

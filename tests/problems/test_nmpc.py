@@ -56,7 +56,7 @@ def test_registered_backends_and_schema():
     assert "nmpc" in CONTROLLERS and "nmpc_rti" in CONTROLLERS
     nlp = solvers.available_backends("nlp")
     assert {"casadi/ipopt", "casadi/fatrop", "casadi/sqpmethod+hpipm"} <= set(nlp)
-    assert CONTROLLERS["nmpc"].supported_backends(["osqp"]) == nlp
+    assert CONTROLLERS["nmpc"].supported_backends(["osqp"]) == [b for b in nlp if "sqp_rti" not in b]
     assert CONTROLLERS["nmpc_rti"].supported_backends([]) == [b for b in nlp if "sqpmethod+" in b or "sqp_rti" in b]
     with pytest.raises(ValueError, match="hessian"):
         CONTROLLERS["nmpc"].check_arguments(options={"hessian": "bfgs"})
