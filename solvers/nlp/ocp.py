@@ -436,7 +436,7 @@ class MultipleShootingOCP:
         if "jac_g" in self._fns:
             d = self._fns["jac_g"]
             return d["g"], d["J"]
-        N, nx, nu = self.N, self.nx, self.nu
+        N, nx = self.N, self.nx
         w, p = self.w_sym, self.p_sym
         F_jac = self._library("jac")["F_jac"]
         jsp = self.model.F_jac.sparsity_out(1)

@@ -121,14 +121,22 @@ def reference():
     return o, solvers.solve(instance(o), "casadi/ipopt", "high")
 
 
-@pytest.mark.parametrize("backend", ["casadi/fatrop", "casadi/sqpmethod+hpipm", "casadi/sqpmethod+piqp"])
-def test_backends_reach_ipopts_kkt_point(reference, backend):
-    o, ref = reference
-    assert ref.success("high") and o.unpack(ref.x)[0][:, 0].max() > 0.1 - 1e-6  # the state bound is active
+BACKENDS = ["casadi/fatrop", "casadi/sqpmethod+hpipm", "casadi/sqpmethod+piqp"]
+
+
+def reaches_reference(o, ref, backend) -> None:
+    """``backend`` at "mid" certifies its answer, and reaches IPOPT's ("high") cost and inputs."""
     res = solvers.solve(instance(o), backend, "mid", reference=ref)
     assert res.status is Status.OPTIMAL and res.success("default"), res.message
     assert res.cost_error < 1e-6
     np.testing.assert_allclose(o.unpack(res.x)[1], o.unpack(ref.x)[1], atol=1e-3)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_backends_reach_ipopts_kkt_point(reference, backend):
+    o, ref = reference
+    assert ref.success("high") and o.unpack(ref.x)[0][:, 0].max() > 0.1 - 1e-6  # the state bound is active
+    reaches_reference(o, ref, backend)
 
 
 def test_rti_steps_converge_and_are_verified_by_their_qp(reference):

@@ -13,7 +13,7 @@ from solvers.nlp.casadi_nlp import NLPWarmStart
 from solvers.nlp.ocp import MultipleShootingOCP, PathConstraint
 from solvers.types import Status
 
-from test_nlp_ocp import N, instance, models
+from test_nlp_ocp import BACKENDS, N, instance, models, reaches_reference
 
 H_MAX = 2.0
 
@@ -96,13 +96,9 @@ def test_the_path_row_binds_and_changes_the_solution(reference):
     assert _h_values(free, res.x).max() > H_MAX + 0.5  # without the row the plan exceeds it
 
 
-@pytest.mark.parametrize("backend", ["casadi/fatrop", "casadi/sqpmethod+hpipm", "casadi/sqpmethod+piqp"])
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_backends_reach_ipopts_kkt_point_with_path_rows(reference, backend):
-    o, ref = reference
-    res = solvers.solve(instance(o), backend, "mid", reference=ref)
-    assert res.status is Status.OPTIMAL and res.success("default"), res.message
-    assert res.cost_error < 1e-6
-    np.testing.assert_allclose(o.unpack(res.x)[1], o.unpack(ref.x)[1], atol=1e-3)
+    reaches_reference(*reference, backend)
 
 
 def test_rti_steps_converge_with_path_rows(reference):
