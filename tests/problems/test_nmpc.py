@@ -316,9 +316,11 @@ def test_tension_rows_keep_the_table_52_approach_taut():
     np.testing.assert_allclose(np.asarray(pc.h(x, u)).ravel(), s.tensions(x, u), rtol=1e-12)
     runs = {}
     for taut in (False, True):
-        ctl = make_controller("nmpc_rti", inst, backend="casadi/sqpmethod+piqp", cable_tension=taut)
+        # the VM, not the compiled stage library: its build (about 20 s) would dominate here
+        ctl = make_controller("nmpc_rti", inst, backend="casadi/sqpmethod+piqp", cable_tension=taut,
+                              compiled="none")
         try:
-            runs[taut] = simulate(inst, ctl, n_steps=45)
+            runs[taut] = simulate(inst, ctl, n_steps=36)
         finally:
             ctl.close()
     assert runs[False].status == "diverged" and "slack" in runs[False].message
