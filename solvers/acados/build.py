@@ -48,7 +48,7 @@ from typing import Any, Callable, Iterator, Sequence
 import casadi as ca
 import numpy as np
 
-from ..nlp.codegen import cpu_model
+from ..nlp.codegen import cpu_model, file_lock
 from . import install
 
 __all__ = ["Build", "CFLAGS", "COMP_FLOOR", "INF", "Handle", "StageBuffers", "solver", "solver_key", "solvers_dir",
@@ -114,19 +114,6 @@ def _plain(v: Any) -> Any:
     raise TypeError(f"structure entries must be JSON-able, got {type(v).__name__}")
 
 
-@contextlib.contextmanager
-def _lock(path: Path) -> Iterator[None]:
-    """An exclusive lock on ``path`` (POSIX flock)."""
-    import fcntl
-
-    with open(path, "a") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
-
-
 def _ready(d: Path) -> bool:
     return (d / _MANIFEST).is_file()
 
@@ -149,7 +136,7 @@ def solver(structure: dict, make_ocp: Callable[[str], Any], functions: Callable[
     built = False
     if not _ready(final):
         root.mkdir(parents=True, exist_ok=True)
-        with _lock(root / f".{key}.lock"):
+        with file_lock(root / f".{key}.lock"):
             if not _ready(final):  # another process may have built it while we waited
                 _build(final, name, structure, make_ocp, functions, t0)
                 built = True
@@ -167,6 +154,31 @@ def template() -> Any:
         import acados_template
         import acados_template.acados_ocp_solver  # noqa: F401
     return acados_template
+
+
+def ls_ocp(name: str, nx: int, nu: int, N: int, n_params: int = 0) -> Any:
+    """The ``AcadosOcp`` skeleton both backends generate from: model ``name`` with symbols
+    x, u (and p), the LINEAR_LS cost on y = [x; u] (y_N = x_N) with placeholder weights and
+    references, and x0 as stage 0's bounds; the caller adds dynamics, rows and solver options."""
+    tpl = template()
+    m = tpl.AcadosModel()
+    m.name = name
+    m.x, m.u = ca.MX.sym("x", nx), ca.MX.sym("u", nu)
+    o = tpl.AcadosOcp()
+    if n_params:
+        m.p = ca.MX.sym("p", n_params)
+        o.parameter_values = np.zeros(n_params)
+    o.model = m
+    o.dims.N = N
+    c = o.cost
+    c.cost_type = c.cost_type_e = "LINEAR_LS"
+    c.W, c.W_e = np.eye(nx + nu), np.eye(nx)
+    c.Vx = np.vstack([np.eye(nx), np.zeros((nu, nx))])
+    c.Vu = np.vstack([np.zeros((nx, nu)), np.eye(nu)])
+    c.Vx_e = np.eye(nx)
+    c.yref, c.yref_e = np.zeros(nx + nu), np.zeros(nx)
+    o.constraints.x0 = np.zeros(nx)
+    return o
 
 
 def _build(final: Path, name: str, structure: dict, make_ocp, functions, t0: float) -> None:

@@ -564,26 +564,10 @@ def _model_functions(name: str, ocp: MultipleShootingOCP) -> list[ca.Function]:
 
 def _acados_ocp(name: str, ocp: MultipleShootingOCP, st: dict) -> Any:
     """The AcadosOcp of a structure (placeholder values: the backend sets them at run time)."""
-    tpl = build.template()
-    AcadosModel, AcadosOcp = tpl.AcadosModel, tpl.AcadosOcp
-
     nx, nu, N, ng = st["nx"], st["nu"], st["N"], st["ng"]
-    m = AcadosModel()
-    m.name = name
-    m.x, m.u = ca.MX.sym("x", nx), ca.MX.sym("u", nu)
+    o = build.ls_ocp(name, nx, nu, N)
+    m, c, k = o.model, o.cost, o.constraints
     m.disc_dyn_expr = ocp.model.F(m.x, m.u)  # for the record only: the functions are ours
-    o = AcadosOcp()
-    o.model = m
-    o.dims.N = N
-    c = o.cost
-    c.cost_type = c.cost_type_e = "LINEAR_LS"
-    c.W, c.W_e = np.eye(nx + nu), np.eye(nx)
-    c.Vx = np.vstack([np.eye(nx), np.zeros((nu, nx))])
-    c.Vu = np.vstack([np.zeros((nx, nu)), np.eye(nu)])
-    c.Vx_e = np.eye(nx)
-    c.yref, c.yref_e = np.zeros(nx + nu), np.zeros(nx)
-    k = o.constraints
-    k.x0 = np.zeros(nx)
     if ng:
         k.C, k.D, k.lg, k.ug = np.zeros((ng, nx)), np.zeros((ng, nu)), -np.ones(ng), np.ones(ng)
     if st["nh"]:  # for the dimensions only: the functions are ours (_model_functions)

@@ -35,7 +35,7 @@ from typing import Iterator, Sequence
 
 import casadi as ca
 
-__all__ = ["FLAGS", "Build", "cache_dir", "compile_functions", "compiler", "status"]
+__all__ = ["FLAGS", "Build", "cache_dir", "compile_functions", "compiler", "cpu_model", "file_lock", "status"]
 
 #: -O1: measured on the two-quad stage Jacobian (33,705 nodes, solvers.nlp.ocp): -O2 and -O3
 #: built 2-2.5x longer and ran no faster within the noise; -O0 ran the Hessian slower than the VM
@@ -115,7 +115,7 @@ def status() -> dict:
 
 
 @contextlib.contextmanager
-def _lock(path: Path) -> Iterator[None]:
+def file_lock(path: Path) -> Iterator[None]:
     """An exclusive lock on ``path`` (POSIX flock; no lock where fcntl is missing)."""
     try:
         import fcntl
@@ -170,7 +170,7 @@ def compile_functions(name: str, fns: Sequence[ca.Function], *, flags: Sequence[
             so = root / f"{name}_{key}.so"
             built = False
             if not so.exists():
-                with _lock(root / f"{name}_{key}.lock"):
+                with file_lock(root / f"{name}_{key}.lock"):
                     if not so.exists():  # another process may have built it while we waited
                         out = Path(tmp) / f"{name}.so"
                         proc = subprocess.run([cc, *flags, str(src), "-o", str(out), "-lm"],
