@@ -293,8 +293,14 @@ def _constraint_verdict(sc, canon: dict, table: str, orderings: list) -> str:
         expected = c in sc.keeps_constraints
         holds &= kept == expected
         what = ("kept the bounds" if kept else
-                f"{r.get('status')} at step {n}" if r.get("status") != "completed" else "left the bounds")
+                f"{r.get('status')} at step {n}" if r.get("status") != "completed" else
+                f"ran {n} of {n_full} steps" if n < n_full else "left the bounds")
         facts.append(f"{c} {what} (largest excursion {viol:.3g})")
+    short = [c for c in ctrls if canon[c].get("status") == "completed"
+             and int(_num0(canon[c].get("n_steps"))) < n_full]
+    if short:  # a shortened run that completed shows neither side of the claim
+        return (f"(constraint claim not comparable: {', '.join(short)} ran shorter than the "
+                f"{sc.duration:g} s the claim covers) Measured: {'; '.join(facts)}.")
     orderings.append({"table": table, "scenario": sc.name, "thesis": list(sc.keeps_constraints),
                       "suite": [c for c in ctrls if c in sc.keeps_constraints], "holds": holds,
                       "basis": f"constraint satisfaction on the plant, full duration, tolerance {CONSTRAINT_TOL:g}"})

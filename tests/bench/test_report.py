@@ -63,3 +63,24 @@ def test_shifted_geomean_and_profiles():
     assert r["a"][0] == 1.0 and r["b"][0] == 4.0
     assert np.isinf(r["c"][0]) and np.isinf(r["d"][0])  # failed mid-run, or with failed solves
     assert "e" not in r  # refused before its first step: left out of the aggregates
+
+
+def test_table_51_is_judged_by_constraints_over_the_whole_run():
+    """Table 5.1's claim (LMPC keeps the bounds on the plant, the saturated LQR does not)
+    holds only over full-length runs; a shortened LMPC run is not comparable, not a failure."""
+    from bench.report import _constraint_verdict
+    from problems.scenarios import get_scenario
+
+    sc = get_scenario("t5.1-spiral")
+    n_full = int(round(sc.duration / sc.dt))
+    lqr = {"status": "diverged", "n_steps": 16, "max_state_violation": 0.64}
+    full = {"status": "completed", "n_steps": n_full, "max_state_violation": 2e-4}
+    orderings = []
+    text = _constraint_verdict(sc, {"lmpc": full, "lqr": lqr}, "5.1", orderings)
+    assert "**holds**" in text and orderings[-1]["holds"]
+    text = _constraint_verdict(sc, {"lmpc": dict(full, max_state_violation=0.05), "lqr": lqr}, "5.1", orderings)
+    assert "**does not hold**" in text and "lmpc left the bounds" in text
+    n = len(orderings)
+    text = _constraint_verdict(sc, {"lmpc": dict(full, n_steps=100), "lqr": lqr}, "5.1", orderings)
+    assert text.startswith("(constraint claim not comparable: lmpc ran shorter") and "100 of 1500" in text
+    assert len(orderings) == n  # no verdict recorded
