@@ -1232,19 +1232,35 @@ class ParametricQP:
 
     # ---------------------------------------------------------------- matrices
     def update_matrices(self, A=None, B=None, Q=None, R=None, C=None, D=None, *,
-                        c=None, q=None, r=None) -> None:
-        """Replace stage matrices (and the stored c, q, r) keeping the matrix objects.
+                        c=None, q=None, r=None, d=None, x0=None) -> None:
+        """Replace stage matrices (and the stored c, q, r, x0 and the rows' bounds d)
+        keeping the matrix objects.
 
         Shapes as in :class:`LQData` (time-invariant or stacked). ``self.lq`` is replaced
         by an updated copy (the caller's LQData is never modified). Sparse form: the values
         are written into the existing ``P.data``/``A.data``/``G.data`` (same pattern); new
         nonzeros outside the stored pattern raise ValueError (compile with
         ``dense_blocks=True`` to allow any values). Condensed form: Phi, Gamma, P, G are
-        recomputed and written into the existing arrays.
+        recomputed and written into the existing arrays. ``d`` must keep its pattern of
+        finite entries (which rows exist); its values may change (a relinearised row).
         """
         lq = self.lq
         N, nx, nu, nc = lq.N, lq.nx, lq.nu, lq.nc
         new: dict[str, np.ndarray] = {}
+        if x0 is not None:
+            x0a = _float_array("x0", x0)
+            if x0a.shape != (nx,):
+                raise ValueError(f"x0: expected shape ({nx},), got {x0a.shape}")
+            _check_finite("x0", x0a)
+            new["x0"] = x0a
+        if d is not None:
+            if lq.d is None:
+                raise ValueError("d: the problem was compiled without general rows (C, D, d)")
+            da = _stages("d", d, (nc,), N, allow_inf=True)
+            if not np.array_equal(np.isfinite(da), np.isfinite(lq.d)):
+                raise ValueError("d: which entries are finite (which rows exist) may not change; "
+                                 "compile a new ParametricQP for another row set")
+            new["d"] = da
         if A is not None:
             new["A"] = _stages("A", A, (nx, nx), N)
         if B is not None:
@@ -1293,10 +1309,42 @@ class ParametricQP:
             for asm, M in ((self._Pa, self.P), (self._Aa, self.A), (self._Ga, self.G)):
                 if asm is not None and asm.sources() & changed:
                     asm.refresh(M, arrays)
+            if "d" in new:  # a new array: problems handed out before keep their h
+                n_cd = self.g_blocks[0]
+                self._h_base = np.concatenate([new["d"][np.isfinite(new["d"])], self._h_base[n_cd:]])
             self._refresh_sparse_vectors()
-        else:
+        elif set(new) - {"x0"}:
             self._build_condensed(first=False)
         self._last_x0, self._last_c = self.lq.x0, self.lq.c
+
+    #: LQData fields :meth:`update_from` may take new values of (the rest is the layout)
+    VALUES = ("A", "B", "Q", "R", "C", "D", "c", "q", "r", "d", "x0")
+
+    def update_from(self, lq: LQData) -> bool:
+        """Take every value of ``lq`` that differs from ``self.lq`` (:attr:`VALUES`) if it has
+        the same layout (sizes, bounds, soft masks and weights, move blocks, finite
+        pattern of d) and its matrices fit the compiled pattern; False (nothing changed)
+        otherwise. How a time-varying sequence of LQ problems reuses one compiled form."""
+        old = self.lq
+        if (lq.N, lq.nx, lq.nu, lq.nc, lq.blocks) != (old.N, old.nx, old.nu, old.nc, old.blocks):
+            return False
+        for name in ("u_lb", "u_ub", "x_lb", "x_ub", "soft_x", "soft_cd", "rho", "rho_quad"):
+            a, b = getattr(old, name), getattr(lq, name)
+            if a is not b and ((a is None) != (b is None) or (a is not None and not np.array_equal(a, b))):
+                return False
+        if (old.d is None) != (lq.d is None) or (old.d is not None and not np.array_equal(
+                np.isfinite(old.d), np.isfinite(lq.d))):
+            return False
+        changed = {name: getattr(lq, name) for name in self.VALUES
+                   if getattr(lq, name) is not getattr(old, name)
+                   and not np.array_equal(getattr(lq, name), getattr(old, name))}
+        try:
+            self.update_matrices(**changed)
+        except ValueError:  # outside the compiled pattern
+            self.lq = old
+            return False
+        self.lq = self.lq._with(const=lq.const, x_ref=lq.x_ref, u_ref=lq.u_ref)
+        return True
 
     # ---------------------------------------------------------------- z <-> (X, U)
     def unpack(self, z, x0=None, c=None) -> tuple[np.ndarray, np.ndarray]:

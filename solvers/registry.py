@@ -34,6 +34,7 @@ FAMILIES: dict[str, tuple[str, ...]] = {
     "riccati": ("solvers.backends.riccati_backend", "solvers.backends.riccati_screen"),
     "hpipm": ("solvers.backends.hpipm_ocp",),
     "acados": ("solvers.acados.backends",),
+    "rti": ("solvers.nlp.lq_step",),
 }
 
 _registered: dict[str, Factory] = {}
@@ -79,6 +80,11 @@ def _family(prefix: str, kind: str = "qp") -> dict[str, Factory]:
     here; {} if its package is missing or broken."""
     found = {n: f for module in FAMILIES.get(prefix, ()) for n, f in _load(module).items()}
     return {n: f for n, f in found.items() if _prefix(n) == prefix and _kind(f) == kind}
+
+
+def family_backends(prefix: str, kind: str = "qp") -> dict[str, Factory]:
+    """Name -> factory of the ``kind`` backends family ``prefix`` provides here ({} if none)."""
+    return dict(_family(prefix, kind))
 
 
 def available_backends(kind: str = "qp") -> list[str]:

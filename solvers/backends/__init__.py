@@ -282,6 +282,11 @@ def _same_lq_structure(a: Any, b: Any) -> bool:
     return True
 
 
+def _same_layout(a: Any, b: Any) -> bool:
+    """Whether two LQData have the same sizes and move blocks (a sequence of one OCP)."""
+    return (a.N, a.nx, a.nu, a.nc, a.blocks) == (b.N, b.nx, b.nu, b.nc, b.blocks)
+
+
 def _parameters(lq: Any) -> dict[str, Any]:
     """The parameter values of ``lq`` as ``ParametricQP.problem`` takes them."""
     return dict(x0=lq.x0, q=lq.q, r=lq.r, c=lq.c)
@@ -379,8 +384,9 @@ class Session:
                 f"cannot solve a {type(problem).__name__}: pass a qpsolvers.Problem, "
                 "a solvers.lq.LQData or a solvers.lq.ParametricQP"
             )
-        if self.accepts == "lq":  # the sparse QP to judge it on is compiled after the clock
-            return _Prepared(lq, None, None, lq)
+        if self.accepts == "lq":  # the sparse QP to judge it on: the caller's, or compiled after the clock
+            judge = parametric if parametric is not None and parametric.form == "sparse" else None
+            return _Prepared(lq, None, judge, lq)
         if parametric is None:
             parametric = self._compile(lq, self.lq_form)
         qp = self._check(parametric.problem(**_parameters(lq)))
@@ -392,9 +398,15 @@ class Session:
         a closed loop building one LQData per step; its ``problem`` then keeps the matrix
         objects, so backends reuse their setup too."""
         hit = self._compiled.get(form)
-        if hit is None or not (hit[0] is lq or _same_lq_structure(hit[0], lq)):
-            hit = (lq, lq.compile(form))
-            self._compiled[form] = hit
+        if hit is not None and (hit[0] is lq or _same_lq_structure(hit[0], lq)):
+            return hit[1]
+        if hit is not None and hit[1].update_from(lq):  # new values, same layout (time-varying)
+            self._compiled[form] = (lq, hit[1])
+            return hit[1]
+        # a second compile of one layout stores every block entry, so later values fit
+        dense = hit is not None and _same_layout(hit[0], lq)
+        hit = (lq, lq.compile(form, dense_blocks=dense))
+        self._compiled[form] = hit
         return hit[1]
 
     def _check(self, problem: qpsolvers.Problem) -> qpsolvers.Problem:
@@ -485,7 +497,7 @@ class Session:
             res.message = f"finished in {wall:.3g} s, over the time limit of {limit:g} s ({raw.status})"
         qp, parametric, offset = prep.qp, prep.parametric, 0.0
         if qp is None:  # LQ-native backend: judge on the sparse QP of the same LQ problem
-            parametric = self._compile(prep.lq, "sparse")
+            parametric = parametric or self._compile(prep.lq, "sparse")
             qp = parametric.problem(**_parameters(prep.lq))
         if parametric is not None:
             res.extra["form"] = parametric.form

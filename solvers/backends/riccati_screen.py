@@ -72,9 +72,10 @@ def _same(a: Any, b: Any) -> bool:
     return a is b or (np.shape(a) == np.shape(b) and np.array_equal(a, b))
 
 
-# LQData fields the row table is built from (the factor depends on A, B, Q, R)
-_ROW_FIELDS = ("N", "u_lb", "u_ub", "x_lb", "x_ub", "C", "D", "d", "soft_x", "soft_cd", "rho",
-               "rho_quad", "blocks")
+# LQData fields the row table's layout is built from (the factor depends on A, B, Q, R; the
+# C/D rows' values C, D, d may change within a layout: ``_Rows.set_rows``)
+_LAYOUT_FIELDS = ("N", "u_lb", "u_ub", "x_lb", "x_ub", "soft_x", "soft_cd", "rho", "rho_quad", "blocks")
+_ROW_VALUES = ("C", "D", "d")
 
 
 class _Rows:
@@ -117,15 +118,10 @@ class _Rows:
         self.uk = np.where(cd | urow, k, -1)
         self.ax = np.zeros((self.n, nx))
         self.au = np.zeros((self.n, nu))
-        if cd.any():
-            self.ax[cd] = lq.C[k[cd], i[cd]]
-            self.au[cd] = lq.D[k[cd], i[cd]]
+        self.cd = cd
         self.ax[xrow, i[xrow]] = self.sign[xrow]
         self.au[urow, i[urow]] = self.sign[urow]
-        self.has_C = lq.d is not None and bool(np.any(lq.C))
-        if lq.d is not None:
-            self._CT = np.ascontiguousarray(np.swapaxes(lq.C, 1, 2))
-            self._DT = np.ascontiguousarray(np.swapaxes(lq.D, 1, 2))
+        self.set_rows(lq)
         # softness, penalty weights (lq.rho: [0:nx] state rows, [nx:] C/D rows), slacks
         soft_layout = qp._soft
         self.soft = np.zeros(self.n, dtype=bool)
@@ -159,6 +155,19 @@ class _Rows:
         table = np.full((len(self.KINDS), N, max(nx, nu, nc)), -1)
         table[kind, k, i] = np.arange(self.n)
         self.earlier = np.where(k > 0, table[kind, np.maximum(k - 1, 0), i], -1)
+
+    def set_rows(self, lq: Any) -> None:
+        """Take the C/D rows' coefficients and bounds of ``lq`` (same rows: the finite
+        pattern of d unchanged), e.g. rows relinearised at every step."""
+        cd, k, i = self.cd, self.k, self.i
+        if cd.any():
+            self.ax[cd] = lq.C[k[cd], i[cd]]
+            self.au[cd] = lq.D[k[cd], i[cd]]
+            self.rhs[cd] = lq.d[k[cd], i[cd]]
+        self.has_C = lq.d is not None and bool(np.any(lq.C))
+        if lq.d is not None:
+            self._CT = np.ascontiguousarray(np.swapaxes(lq.C, 1, 2))
+            self._DT = np.ascontiguousarray(np.swapaxes(lq.D, 1, 2))
 
     def values(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
         """``g_i' w`` of every row for stage-major trajectories X (N+1, m, nx), U (N, m, nu):
@@ -221,7 +230,13 @@ class _Structure:
                    qp.n_ineq, qp.G is not None, qp._lb is not None or qp._ub is not None)
 
     def fits(self, lq: Any) -> bool:
-        return all(_same(getattr(self.lq, f), getattr(lq, f)) for f in _ROW_FIELDS)
+        """The same layout (the C/D rows' values may differ: :meth:`same_rows`)."""
+        a, b = self.lq.d, lq.d
+        rows = (a is None) == (b is None) and (a is None or a is b or np.array_equal(np.isfinite(a), np.isfinite(b)))
+        return rows and all(_same(getattr(self.lq, f), getattr(lq, f)) for f in _LAYOUT_FIELDS)
+
+    def same_rows(self, lq: Any) -> bool:
+        return all(_same(getattr(self.lq, f), getattr(lq, f)) for f in _ROW_VALUES)
 
 
 class _Responses:
@@ -487,6 +502,10 @@ class RiccatiScreenBackend(Backend):
             self._structure = _Structure.of(lq)
             self._responses = None
             self._mu = None
+        elif not self._structure.same_rows(lq):  # relinearised rows: the last multipliers stay a guess
+            self._structure.rows.set_rows(lq)
+            self._structure.lq = lq
+            self._responses = None
         if self._factor is None or not self._factor.matches(lq):
             self._factor, self._responses = None, None
             t0 = time.perf_counter()
