@@ -44,10 +44,10 @@ import numpy as np
 SHORT_HORIZON = 10  # prediction horizon of the default suite's short runs
 SHORT_DURATION = 0.6  # s (30 steps at dt = 0.02 s): each (optimisation-based controller, backend) pair
 SYSTEM_DURATION = 2.0  # s: every controller with its default backend on both thesis systems
-TABLE_DURATION = 2.0  # s: thesis-table runs of optimisation-based controllers in the default suite
-#   (2 s = the report's shortest stretch on which it compares a table's orderings, MIN_COMMON)
-DEFAULT_TIME_LIMIT = 10.0  # s per table / system run of the default suite (2 s of closed loop: 5 x
-#   real time, setup included)
+DEFAULT_TIME_LIMIT = 10.0  # s per system run of the default suite (2 s of closed loop: 5 x real
+#   time, setup included)
+TABLE_STEP_BUDGET = 0.1  # s of CPU per planned step of a default-suite table run (5 control periods) ...
+TABLE_SETUP_ALLOWANCE = 60.0  # ... plus this for its setup (a cold stage-library build takes ~20 s)
 BASELINE_TIME_LIMIT = 60.0  # s per baseline run: the two-quad NMPC (IPOPT, taut-cable rows, far start) needs ~40 s
 SHORT_TIME_LIMIT = 5.0  # s per backend-sweep run of the default suite (30 steps at N = 10): a backend
 #   slower than that averages > 8 control periods per step plus setup, and is recorded as a timeout
@@ -57,8 +57,10 @@ MPC_LMPC_SCENARIO = "t5.1-spiral"  # the [mpc] study's QP backend sweep (two qua
 MPC_LONG_HORIZON, MPC_LONG_STEPS = 200, 300  # ... also at N = 200, truncated to 300 steps (6 s)
 MPC_STEP_BUDGET = 0.25  # s per planned step (12.5 control periods): the mpc suite's per-run limit
 SUITES = {
-    "default": "the thesis tables (PD/LQR at full duration, optimisation-based controllers with their "
-               f"default backend for {TABLE_DURATION:g} s); every controller with its default backend on a one- "
+    "default": "the thesis tables at full duration, each table's controllers with their default backend "
+               "(a controller too slow for it by its stand-in: nmpc's rows by nmpc_rti; "
+               f"{TABLE_STEP_BUDGET:g} s per step + {TABLE_SETUP_ALLOWANCE:g} s as the run's limit); every "
+               "controller with its default backend on a one- "
                f"and a two-quad scenario where the tables do not already run it ({SYSTEM_DURATION:g} s); each "
                f"optimisation-based controller through every installed backend on its thesis system, on a "
                f"scenario that starts on its reference (horizon {SHORT_HORIZON}, {SHORT_DURATION:g} s); "
@@ -303,20 +305,24 @@ def _default_suite() -> list[RunSpec]:
     ctrls, scs = controllers(), scenarios()
     installed = installed_backends()
     tables: list[RunSpec] = []
-    # 1. the thesis tables: each table's controllers with their default backend
+    # 1. the thesis tables at full duration: each table's controllers (or their declared
+    #    stand-in, Controller.table_stand_in) with their default backend
     for sc in scs.values():
         if not sc.table:
             continue
+        limit = TABLE_SETUP_ALLOWANCE + TABLE_STEP_BUDGET * round(sc.duration / sc.dt)
         for c in sc.controllers:
             cls = ctrls.get(c)
+            stand = getattr(cls, "table_stand_in", None)
+            if stand in ctrls:
+                c, cls = stand, ctrls[stand]
             if cls is None or not supports(cls, sc):
                 continue
-            tables.append(_spec(sc.name, c, None, time_limit=DEFAULT_TIME_LIMIT,
-                                **(_short(sc, TABLE_DURATION) if cls.uses_backend else {})))
+            tables.append(_spec(sc.name, c, None, time_limit=limit))
     # 3. each optimisation-based controller through every installed backend, on its thesis system
     sweeps: list[RunSpec] = []
     for c, cls in ctrls.items():
-        if not cls.uses_backend:
+        if not cls.uses_backend or not getattr(cls, "sweep_in_default", True):
             continue
         sc = representative(thesis_quads(cls, c), c, prefer_duration_free=True, prefer_on_reference=True)
         if sc is None or not supports(cls, sc):
@@ -344,9 +350,12 @@ def _default_suite() -> list[RunSpec]:
 
 
 def _thesis_suite() -> list[RunSpec]:
+    """Each table's controllers themselves (nmpc solved to convergence) and their declared
+    stand-ins, default backend, full duration."""
     ctrls = controllers()
+    names = lambda sc: [n for c in sc.controllers for n in (c, getattr(ctrls.get(c), "table_stand_in", None))]
     specs = [_spec(sc.name, c, None) for sc in scenarios().values() if sc.table
-             for c in sc.controllers if c in ctrls and supports(ctrls[c], sc)]
+             for c in names(sc) if c in ctrls and supports(ctrls[c], sc)]
     return _dedupe(specs)
 
 

@@ -661,7 +661,10 @@ def follower_arrays(game: LQGame, strategy):
     N = g.N
     PtR = np.einsum("kji,kjl->kil", P, g.R21)  # P'R21 (N, nx, m1)
     cross = PtR @ L  # (N, nx, m2)
-    if np.max(np.abs(cross), initial=0.0) > 1e-9 * max(1.0, np.max(np.abs(g.R22))):
+    # relative to the size of the terms summed (round-off): measured on t6.1-eight at step 58
+    # with single-threaded BLAS, |P'R21 L| = 1.2e-9 for terms of 7.9e4 (1.6e-14 relative)
+    size = np.einsum("kji,kjl->kil", np.abs(P), np.abs(g.R21)) @ np.abs(L)
+    if np.any(np.abs(cross) > 1e-9 * np.maximum(size, max(1.0, np.max(np.abs(g.R22))))):
         raise ValueError("the leader's law has a state-input cross term P'R21 L in J2, "
                          "which LQData cannot hold; design_incentive never produces one")
     A = g.A + g.B1 @ P

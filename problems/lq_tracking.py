@@ -46,7 +46,9 @@ Readings and choices
   C dx + D du <= d with the state bounds' penalty. Off by default (the thesis' LMPC): the
   LMPC on both Table 5.2 scenarios slackens a cable at step 28-31 of the far-start approach
   with or without them (measured: 25 deg from the trim's cable angle the linearised tension
-  is off by more than 0.5 N), which ends the run (``problems.domain``).
+  is off by more than 0.5 N), which ends the run (``problems.domain``). ``tension_rows="plan"``
+  relinearises them every step along the last plan shifted, from the measured state
+  (``relinearise_tensions``; the LMPC's option ``tension_rows``).
 - Move blocking: ``Nc`` (the thesis' "control horizon", 120 of 900) holds the last free
   move to the end of the horizon (``blocks_for_control_horizon``), or explicit ``blocks``.
 - Horizon N: 10..900 are the sizes the suite runs (the thesis: N = 900, Nc = 120); any
@@ -82,6 +84,9 @@ DEFAULT_RHO = 1e4
 #: other dense active-set solvers reject a singular P) and regularises the slack block.
 DEFAULT_RHO_QUAD = 1.0
 FORMS = ("sparse", "condensed")
+#: how the taut-cable rows are linearised: once about the trim, or every step along the last
+#: plan shifted (the measured state at stage 0; ``LQTracking.relinearise_tensions``)
+TENSION_ROWS = ("trim", "plan")
 #: Entries below this fraction of a matrix's largest are set to zero (``_prune``).
 PRUNE_RTOL = 1e-14
 
@@ -126,7 +131,8 @@ class LQTracking:
                  Nc: int | None = None, blocks: Sequence[int] | None = None,
                  Q: np.ndarray | None = None, R: np.ndarray | None = None,
                  Qf: np.ndarray | None = None, model_substeps: int = 1,
-                 active_tol: float = 1e-4, tension_floor: float | None = None) -> None:
+                 active_tol: float = 1e-4, tension_floor: float | None = None,
+                 tension_rows: str = "trim") -> None:
         self.inst = inst
         s = self.system = inst.system
         N = int(inst.scenario.horizon if N is None else N)
@@ -166,8 +172,12 @@ class LQTracking:
             rows_soft.append(np.zeros(2 * len(G), bool))  # physical limits: hard
             self._G, self._f_lo, self._f_hi = G, lo, hi
         self.tension_floor = tension_floor
+        if tension_rows not in TENSION_ROWS:
+            raise ValueError(f"tension_rows must be one of {TENSION_ROWS}, got {tension_rows!r}")
+        self.tension_rows = tension_rows if tension_floor is not None else None
         if tension_floor is not None:
             Tx, Tu, T_trim = tension_linearisation(s, self.x_trim, self.u_trim)
+            self._T_trim = T_trim
             # T_trim + Tx dx + Tu du >= floor T_trim, soft (with the state bounds' penalty):
             # a linearisation, and the plant may start where no input keeps every cable taut
             rows_C.append(-Tx)
@@ -207,6 +217,7 @@ class LQTracking:
                                       N=N, **cons)
         self._qps: dict[str, ParametricQP] = {}
         self._stage: dict[str, int] = {}  # form -> step k whose matrices the QP holds
+        self._T_map = None  # the tensions and their Jacobian over the horizon (tension_rows="plan")
 
     # ---------------------------------------------------------------- the model
     def _linearise_along_reference(self, substeps: int) -> None:
@@ -260,9 +271,33 @@ class LQTracking:
         if form not in FORMS:
             raise ValueError(f"form: expected one of {FORMS}, got {form!r}")
         if form not in self._qps:
-            self._qps[form] = self.lq.compile(form, dense_blocks=self.time_varying and form == "sparse")
+            varying = self.time_varying or self.tension_rows == "plan"
+            self._qps[form] = self.lq.compile(form, dense_blocks=varying and form == "sparse")
             self._stage[form] = 0
         return self._qps[form]
+
+    def relinearise_tensions(self, X: np.ndarray, U: np.ndarray) -> None:
+        """Rows ``T(X_k, U_k) + Tx (x_k - X_k) + Tu (u_k - U_k) >= floor T_trim`` at the
+        absolute trajectory (X (N+1, nx), U (N, nu)), e.g. the last plan shifted with X_0
+        the measured state: the tensions are affine in u at a fixed state, so stage 0's row
+        is exact. Written into ``self.lq`` and every compiled form (``tension_rows="plan"``)."""
+        if self.tension_rows != "plan":
+            raise ValueError("relinearise_tensions needs tension_rows='plan'")
+        if self._T_map is None:
+            self._T_map = _tension_jacobian(self.system).map(self.N)
+        T, J = (np.asarray(a, float) for a in self._T_map(X[:-1].T, U.T))
+        nT, nx = len(self._T_trim), self.nx
+        J = J.reshape(nT, self.N, nx + self.nu).transpose(1, 0, 2)
+        Tx, Tu = J[:, :, :nx], J[:, :, nx:]
+        dX, dU = X[:-1] - self.x_trim, U - self.u_trim
+        T0 = T.T - np.einsum("kij,kj->ki", Tx, dX) - np.einsum("kij,kj->ki", Tu, dU)  # T at dx = du = 0
+        lq = self.lq
+        C, D, d = lq.C.copy(), lq.D.copy(), lq.d.copy()
+        C[:, -nT:], D[:, -nT:] = -Tx, -Tu
+        d[:, -nT:] = T0 - self.tension_floor * self._T_trim
+        self.lq = lq._with(C=C, D=D, d=d)
+        for qp in self._qps.values():
+            qp.update_matrices(C=C, D=D, d=d)
 
     def _sync(self, form: str, k: int) -> bool:
         """Bring the time-varying QP of ``form`` to step k; True if its matrices changed."""
@@ -377,13 +412,18 @@ class LQTracking:
                 f"soft={self.soft}, blocks={self.lq.blocks})")
 
 
-def tension_linearisation(system, x_trim: np.ndarray, u_trim: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(dT/dx, dT/du, T) of the cable tensions (``PayloadSystem.f_tensions``, no
-    disturbance) at the trim: the taut-cable rows of the linear MPC."""
+def _tension_jacobian(system):
+    """CasADi (x, u) -> (T, dT/d(x, u)) of the cable tensions (``PayloadSystem.f_tensions``,
+    no disturbance)."""
     import casadi as ca
 
     x, u = ca.SX.sym("x", system.nx), ca.SX.sym("u", system.nu)
     T = system.f_tensions(x, u, ca.DM.zeros(system.nw))
-    f = ca.Function("T_lin", [x, u], [T, ca.jacobian(T, x), ca.jacobian(T, u)])
-    T0, Tx, Tu = (np.asarray(a, float) for a in f(x_trim, u_trim))
-    return _prune(Tx), _prune(Tu), T0.ravel()
+    return ca.Function("T_jac", [x, u], [T, ca.jacobian(T, ca.vertcat(x, u))])
+
+
+def tension_linearisation(system, x_trim: np.ndarray, u_trim: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(dT/dx, dT/du, T) of the cable tensions at the trim: the taut-cable rows of the
+    linear MPC (``tension_rows="trim"``)."""
+    T0, J = (np.asarray(a, float) for a in _tension_jacobian(system)(x_trim, u_trim))
+    return _prune(J[:, :system.nx]), _prune(J[:, system.nx:]), T0.ravel()

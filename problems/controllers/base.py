@@ -71,6 +71,13 @@ class Controller(ABC):
       by ``setup`` from ``self.options`` (typed, defaults filled in);
       ``check_arguments`` checks backend, profile, horizon and options against all this
       without a scenario, so a harness refuses a bad run before any starts;
+    - ``table_stand_in``: None, or the name of a controller of the same method that the
+      default suite runs in this controller's thesis-table rows when this one is too slow
+      for it (the report fills the row with that run and names it; the thesis suite runs
+      this controller itself);
+    - ``sweep_in_default``: whether the default suite sweeps its backends (False for a
+      controller whose subproblems are a QP class another controller's sweep already
+      covers; the ``full`` suite sweeps every one);
     - ``accept(result)``: the only rule by which ``control`` may apply a solve.
     """
 
@@ -82,6 +89,8 @@ class Controller(ABC):
     supported_backends: ClassVar[Sequence[str] | str | Callable[[list[str]], list[str]] | None] = None
     supported_systems: ClassVar[Sequence[str | int] | str | int | None] = None
     options_schema: ClassVar[Mapping[str, Option] | None] = None  # None: not declared yet
+    table_stand_in: ClassVar[str | None] = None
+    sweep_in_default: ClassVar[bool] = True
 
     def __init__(self, inst: ScenarioInstance, *, backend: str | None = None,
                  settings: str = "default", horizon: int | None = None, **options: Any) -> None:

@@ -527,6 +527,9 @@ class ILQRRHController(Controller):
     uses_backend = True
     default_backend = "riccati"
     options_schema = ILQR_RH_SCHEMA
+    # its subproblems are ilqr's LQ problems, swept for ilqr (the default suite's backend
+    # sweep of ilqr_rh took 41 s of 258 s, measured)
+    sweep_in_default = False
 
     def setup(self) -> None:
         _check_backend(self.backend)

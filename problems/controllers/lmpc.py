@@ -87,6 +87,8 @@ LMPC_SCHEMA: dict[str, Option] = {
                             "tension_floor x their trim value (soft rows, stages 0..N-1)"),
     "tension_floor": Option(float, 0.1, "the tension bound as a fraction of each cable's trim tension",
                             low=0.0),
+    "tension_rows": Option(str, "trim", "the taut-cable rows linearised once about the trim, or every step "
+                           "along the last plan from the measured state", choices=("trim", "plan")),
     "active_tol": Option(float, 1e-4, "distance to a bound within which a constraint counts as active",
                          low=0.0, low_open=True),
 }
@@ -96,10 +98,13 @@ class LMPCController(Controller):
     name = "lmpc"
     description = "constrained linear MPC about the trim (rotor limits, soft state bounds), any QP backend"
     uses_backend = True
-    # PIQP: OSQP at its own tolerances (the "default" profile) fails the suite's verification
-    # on this QP every step (t5.1-spiral, N = 50: dual residual 4.7, gap 1.4) and hits its
-    # iteration limit at "low" to "high" there; PIQP certifies every step at every profile
-    default_backend = "piqp"
+    # riccati+piqp: the Riccati solution screened against the rows, an active set on the same
+    # factorisation, PIQP when both fail; measured (t5.1-spiral, N = 50, 1500 steps) 2.7 ms
+    # median against 63 ms for PIQP alone, every step certified (tests/benchmarks/
+    # test_lmpc_peers.py: 2.4 ms against 7.6 ms for the plain Riccati recursion). OSQP at its
+    # own tolerances fails the suite's verification on this QP every step (dual residual 4.7,
+    # gap 1.4) and hits its iteration limit at "low" to "high" there
+    default_backend = "riccati+piqp"
     time_varying = False
     options_schema = LMPC_SCHEMA
 
@@ -161,8 +166,24 @@ class LMPCController(Controller):
         return A[-1], B[-1], c[-1]
 
     # ---------------------------------------------------------------- one step
+    def _relinearise(self, k: int, x: np.ndarray) -> None:
+        """The taut-cable rows along the last plan shifted to step k, X_0 the measured state
+        (no plan yet: the measured state held, the trim input)."""
+        ocp = self.ocp
+        if self._plan is None:
+            X, U = np.tile(x, (self.N + 1, 1)), np.tile(ocp.u_trim, (self.N, 1))
+        else:
+            X, U = self._plan
+            for j in range(self._plan_k, k):
+                X, U = ocp.shift(X, U, j)
+            X = X.copy()
+        X[0] = x
+        ocp.relinearise_tensions(X, U)
+
     def control(self, k: int, x: np.ndarray) -> ControlOutput:
         ocp = self.ocp
+        if ocp.tension_rows == "plan":
+            self._relinearise(k, x)
         if self.accepts == "lq":
             problem = ocp.lq_at(k, x)
         else:
@@ -271,3 +292,4 @@ class LTVMPCController(LMPCController):
     description = ("constrained linear time-varying MPC: the RK4 model linearised along the "
                    "reference (new A_k, B_k, c_k every step), any QP backend")
     time_varying = True
+    sweep_in_default = False  # lmpc's QP class with new matrices per step: lmpc's sweep covers it

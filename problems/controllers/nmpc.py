@@ -6,7 +6,10 @@ of the nonlinear plant, eq. 5.2's cost with the scenario's Q, R, Qf, per-rotor t
 limits, the scenario's state bounds soft or hard) to convergence every control step,
 warm-started from the shifted previous iterate (primal and multipliers). ``nmpc_rti``
 takes one Gauss-Newton SQP step per control step (real-time iteration, Diehl et al.): one
-linearisation and one QP of the ``casadi/sqpmethod+<qp>`` backend's QP solver.
+linearisation and one QP, through any backend that takes real-time iterations: ``rti/<qp or
+lq backend>`` (the step as a stage-structured LQ problem, :mod:`solvers.nlp.lq_step`; the
+default ``rti/riccati+piqp``), ``casadi/sqpmethod+<qp>`` (CasADi's conic on the NLP's sparse
+Jacobian) or ``acados/sqp_rti``.
 
 The first solve, from the scenario's start (Table 5.2: 2.5 m from the reference), starts
 from a cheap plan (``initial_guess`` "plan", the default): one Gauss-Newton QP step from
@@ -116,6 +119,12 @@ class NMPCController(Controller):
     default_backend = "casadi/ipopt"
     options_schema = NMPC_SCHEMA
     rti = False
+    # Table 5.2 in the default suite: the real-time iteration, an NMPC scheme (the thesis does
+    # not say how its NLPs were solved). Solved to convergence, IPOPT needs 2.6 s per step on
+    # the far-start approach (the exact Hessian in the VM, tension rows; 100 steps measured),
+    # about an hour per 1500-step run; the best full NMPC here (acados/sqp) 72-113 ms median
+    # and only after `cablebench setup acados`. The thesis suite runs nmpc itself.
+    table_stand_in = "nmpc_rti"
 
     @staticmethod
     def supported_backends(installed: list[str]) -> list[str]:
@@ -236,8 +245,12 @@ class NMPCRTIController(NMPCController):
 
     name = "nmpc_rti"
     description = "nonlinear MPC by real-time iteration: one Gauss-Newton SQP step per control step"
-    default_backend = "casadi/sqpmethod+piqp"  # measured fastest per RTI step here (hpipm: 3-5x slower)
+    # measured fastest per RTI step (t5.2-spiral, N = 50, 300 steps, one sitting): rti/riccati+piqp
+    # 10.0 ms median, acados/sqp_rti 22.6, rti/acados/hpipm 36.8, casadi/sqpmethod+piqp 68.6,
+    # rti/piqp 85.7 (the same RMSE to 1e-4)
+    default_backend = "rti/riccati+piqp"
     rti = True
+    table_stand_in = None
 
     @staticmethod
     def supported_backends(installed: list[str]) -> list[str]:

@@ -24,6 +24,7 @@ class PDPlannerController(PDController):
     uses_backend = True
     default_backend = "riccati"
     uses_horizon = False  # tracks an ILQR plan over the whole scenario: no prediction horizon
+    sweep_in_default = False  # its plan is ilqr's, whose LQ subproblems ilqr's sweep covers
     options_schema = {**PD_SCHEMA, **ILQR_SCHEMA}
 
     def setup(self) -> None:

@@ -431,6 +431,10 @@ def _newton(M: np.ndarray, b: np.ndarray, muF: np.ndarray, fresh: np.ndarray
     before the freeing, Goldfarb and Idnani's drop step), else from the pivoted Cholesky
     factor; (None, False) when several just-freed rows make M singular. None if M is not
     PSD. Pivoted Cholesky (LAPACK dpstrf) decides the rank."""
+    L, info = dpotrf(M, lower=1, clean=0)  # the usual, nonsingular case: 2-3x cheaper than dpstrf
+    if info == 0:
+        x, _ = dpotrs(L, b, lower=1)
+        return x - muF, False
     c, piv, rank, info = dpstrf(M, lower=1)
     if info < 0:
         return None

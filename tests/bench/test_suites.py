@@ -45,8 +45,8 @@ def test_default_suite_sweeps_every_backend_on_a_start_on_the_reference(default_
     ctrls = S.controllers()
     for c, cls in ctrls.items():
         mine = [s for s in sweep if s.controller == c]
-        if not cls.uses_backend:
-            assert not mine
+        if not cls.uses_backend or not cls.sweep_in_default:
+            assert not mine, c
             continue
         assert sorted(s.backend for s in mine) == sorted(S.backends_for(cls, installed)), c
         assert len({s.scenario for s in mine}) == 1
@@ -55,6 +55,25 @@ def test_default_suite_sweeps_every_backend_on_a_start_on_the_reference(default_
         assert all(s.horizon == (S.SHORT_HORIZON if S.uses_horizon(cls) else None) for s in mine)
     assert not S.starts_on_reference(S.scenarios()["t5.2-spiral"])  # starts 1.8 m away
     assert S.starts_on_reference(S.scenarios()["t5.1-eight"])  # names (0, 0, 0): the eight's first point
+
+
+def test_default_suite_runs_every_table_at_full_duration(default_suite):
+    """Every thesis table's controllers (nmpc by its declared stand-in nmpc_rti) at the
+    scenario's full duration, default backend, with a per-step time limit."""
+    ctrls = S.controllers()
+    tables = {(s.scenario, s.controller): s for s in default_suite if s.n_steps is None and s.duration is None
+              and s.backend is None and s.horizon is None}
+    for sc in S.scenarios().values():
+        if not sc.table:
+            continue
+        for c in sc.controllers:
+            ran = ctrls[c].table_stand_in or c
+            spec = tables.get((sc.name, ran))
+            assert spec is not None, (sc.name, c)
+            assert spec.time_limit == S.TABLE_SETUP_ALLOWANCE + S.TABLE_STEP_BUDGET * round(sc.duration / sc.dt)
+    assert ("t5.2-spiral", "nmpc_rti") in tables and ("t5.2-spiral", "nmpc") not in tables
+    thesis = S._BUILDERS["thesis"]()
+    assert {("t5.2-spiral", "nmpc"), ("t5.2-spiral", "nmpc_rti")} <= {(s.scenario, s.controller) for s in thesis}
 
 
 def test_time_limit_is_not_part_of_the_run_id():

@@ -352,6 +352,21 @@ def test_incentive_structure(ti_game):
         np.testing.assert_allclose(inc(k, team.X[k], team.U2[k]), team.U1[k], atol=1e-12)
 
 
+def test_follower_arrays_refuse_a_cross_term_but_not_round_off(ti_game):
+    """The follower's problem refuses a law whose P'R21 L is a real term, and accepts one
+    whose P'R21 L is round-off relative to the terms summed (measured on t6.1-eight at step
+    58: 1.2e-9 for terms of 7.9e4, which an absolute threshold of 1e-9 refused)."""
+    g, _, inc = ti_game
+    rng = np.random.default_rng(3)
+    big = 1e5  # gains of the size seen in closed loop
+    P = inc.P * big * (1 + 1e-13 * rng.standard_normal(inc.P.shape))
+    G.follower_arrays(g, (P, inc.L * big, inc.g))
+    L = inc.L.copy()
+    L[-1] += 1e-3 * np.abs(L[-1]).max() * rng.standard_normal(L[-1].shape)
+    with pytest.raises(ValueError, match="cross term"):
+        G.follower_arrays(g, (inc.P, L, inc.g))
+
+
 @pytest.mark.parametrize("N", [1, 2, 3, 10, 40, 120])
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_best_reply_is_team_recursion(payload, N, seed):
