@@ -196,17 +196,64 @@ def _cell(v, fmt: str = "7.4f") -> str:
     return format(f, fmt) if math.isfinite(f) else "n/a".rjust(7)
 
 
+SINGLE_SKIP = ("message_full", "spec", "run_id", "pid", "backend_requested")
+
+
+def _human(key: str, v) -> str | None:
+    """A row's value in a human unit (ms per step, s per run, m, deg, a date), or None when
+    it means nothing (NaN, empty)."""
+    import time
+
+    if v is None or (isinstance(v, str) and not v.strip()) or type(v).__name__ == "NAType":
+        return None
+    if isinstance(v, str):
+        return v
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return str(v)
+    if not math.isfinite(f):
+        return None
+    if key == "started_at":
+        return time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(f))
+    if key in ("wall_time", "cpu_time", "time_limit", "duration"):
+        return f"{f:.3g} s"
+    if "time" in key or key.startswith(("solve_wall", "overhead")):
+        return f"{1e3 * f:.3g} ms"
+    if key.startswith(("rmse", "max_tracking")):
+        return f"{f:.4f} m"
+    if key.endswith("_deg"):
+        return f"{f:.2f} deg"
+    if "residual" in key or "gap" in key or "error" in key or "violation" in key or "slack" in key:
+        return f"{f:.2e}"
+    if float(f).is_integer() and abs(f) < 1e12:
+        return str(int(f))
+    return f"{f:.4g}"
+
+
 def _print_single(row: dict) -> None:
-    """Issue 4's single-run view: every metric, and the thesis' numbers beside the RMSE."""
+    """A single run's view: the fields that mean something for it, in human units (each
+    quad's angle ranges on one line), and the thesis' numbers beside the RMSE."""
+    import re
+
     from bench.suites import scenarios
 
-    keys = [k for k in row if k not in ("message_full",)]
-    width = max(len(k) for k in keys)
-    for k in keys:
-        v = row[k]
-        if isinstance(v, float):
-            v = f"{v:.6g}"
-        print(f"  {k:<{width}}  {v}")
+    angles: dict[str, list[str]] = {}
+    lines = []
+    for k, v in row.items():
+        text = _human(k, v)
+        if k in SINGLE_SKIP or text is None or k.endswith("_max_deg"):
+            continue
+        m = re.fullmatch(r"([a-z]+)(\d+)_min_deg", k)
+        if m:
+            hi = _human(k.replace("_min_", "_max_"), row.get(k.replace("_min_", "_max_")))
+            angles.setdefault(m.group(2), []).append(f"{m.group(1)} {float(v):.2f}..{hi or '?'}")
+            continue
+        lines.append((k, text))
+    lines += [(f"quad {q} angles", ", ".join(parts)) for q, parts in angles.items()]
+    width = max(len(k) for k, _ in lines)
+    for k, text in lines:
+        print(f"  {k:<{width}}  {text}")
     sc = scenarios().get(row.get("scenario"))
     thesis = (sc.thesis or {}).get(row.get("controller")) if sc else None
     if thesis:
@@ -219,6 +266,42 @@ def _print_single(row: dict) -> None:
         print("\n" + str(row["message_full"]))
 
 
+def _failed_solves(r) -> bool:
+    try:
+        return r.get("status") == "completed" and float(r.get("n_failures") or 0) > 0
+    except (TypeError, ValueError):
+        return False
+
+
+def sweep_summary(df, store: Path, *, n_slowest: int = 5, n_failing: int = 10) -> str:
+    """The end of a sweep in a few lines: runs by status, the slowest runs, the failing runs
+    with their message, and where the store is (the full table: ``--verbose``)."""
+    from bench.runner import _duration
+
+    if not len(df):
+        return "(no runs)"
+    counts = df["status"].value_counts().to_dict()
+    n_fs = sum(_failed_solves(r) for _, r in df.iterrows())
+    out = ["statuses: " + ", ".join(f"{s} {n}" + (f" ({n_fs} with failed solves)" if s == "completed" and n_fs else "")
+                                    for s, n in sorted(counts.items(), key=lambda kv: (kv[0] != "completed", -kv[1])))]
+    name = lambda r: " ".join(str(r.get(k)) for k in ("scenario", "controller", "backend") if r.get(k))  # noqa: E731
+    if "wall_time" in df and len(df) > 1:
+        out.append("slowest runs:")
+        for _, r in df.sort_values("wall_time", ascending=False, na_position="last").head(n_slowest).iterrows():
+            wall = r.get("wall_time")
+            if _human("wall_time", wall) is not None:
+                out.append(f"  {_duration(float(wall)):>10}  {name(r)} ({r.get('status')})")
+    bad = [r for _, r in df.iterrows() if r.get("status") != "completed" or _failed_solves(r)]
+    if bad:
+        out.append(f"failing runs ({len(bad)}" + (f"; the first {n_failing}" if len(bad) > n_failing else "") + "):")
+        for r in bad[:n_failing]:
+            what = (f"{int(float(r.get('n_failures')))} failed solves ({r.get('failure_statuses')})"
+                    if r.get("status") == "completed" else str(r.get("message") or "")[:100])
+            out.append(f"  {r.get('status'):<9} {name(r)}: {what}")
+    out.append(f"full table: --verbose; report: cablebench report {store}")
+    return "\n".join(out)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     import dataclasses
 
@@ -227,7 +310,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise UsageError("the selection is empty: nothing registered matches --suite/--scenario/--controller")
     out = Path(args.out) if args.out else _default_out(args)
     _check_writable("--out", out)
-    from bench.runner import run_sweep, summary_table
+    from bench.runner import _duration, run_sweep, summary_table
     from bench.suites import skip_after_timeouts
 
     if args.time_limit is not None:  # overrides the suites' per-run limits; 0: none
@@ -237,7 +320,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     isolate = args.isolate if args.isolate is not None else True
     named = args.suite or (None if (args.scenario or args.controller) else "default")
     skip_after = args.skip_after_timeouts if args.skip_after_timeouts is not None else skip_after_timeouts(named)
-    print(f"cablebench run: {len(specs)} runs -> {out} (executor {args.executor}"
+    note = (lambda *a, **k: None) if args.quiet else print
+    note(f"cablebench run: {len(specs)} runs -> {out} (executor {args.executor}"
           + (" in an isolated worker process" if isolate and args.executor == "serial" else "")
           + (" in this process: a crash ends the sweep" if not isolate and args.executor == "serial" else "")
           + (f", time limit {' / '.join(f'{v:g}' for v in limits)} s per run" if limits else "") + ")",
@@ -246,14 +330,21 @@ def cmd_run(args: argparse.Namespace) -> int:
                     time_limit=None, progress=not args.quiet, rerun=args.rerun, rerun_failed=args.rerun_failed,
                     keep_traces=not args.no_traces, isolate=isolate, skip_after_timeouts=skip_after or None)
     df = res.table()
-    if len(specs) == 1 and len(df):
+    if args.quiet:  # only the errors, then the final line
+        for _, r in df.iterrows():
+            if r.get("status") in ("error", "crashed"):
+                print(f"{r.get('status')}: {r.get('scenario')} {r.get('controller')} {r.get('backend') or ''}: "
+                      f"{r.get('message')}", file=sys.stderr)
+    elif len(specs) == 1 and len(df):
         _print_single(df.iloc[0].to_dict())
     else:
-        print(summary_table(df))
+        if args.verbose:
+            print(summary_table(df) + "\n")
+        print(sweep_summary(df, out))
     counts = df["status"].value_counts().to_dict() if len(df) else {}
-    print(f"\n{res.n_run} runs made, {res.n_skipped} already in the store; statuses "
+    print(f"{'' if args.quiet else chr(10)}{res.n_run} runs made, {res.n_skipped} already in the store; statuses "
           + ", ".join(f"{k}: {v}" for k, v in sorted(counts.items()))
-          + f"; wall time {res.wall_time:.1f} s; store {out}/{res.store.TABLE}")
+          + f"; wall time {_duration(res.wall_time)}; store {out}/{res.store.TABLE}")
     if args.report:
         from bench.report import write_report
 
@@ -417,7 +508,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rerun", action="store_true", help="run every spec again, even if stored")
     p.add_argument("--rerun-failed", action="store_true", help="run stored runs that did not complete again")
     p.add_argument("--no-traces", action="store_true", help="do not store per-step traces")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    loud = p.add_mutually_exclusive_group()
+    loud.add_argument("-q", "--quiet", action="store_true",
+                      help="print only errors and the final line (no progress bar, no summary)")
+    loud.add_argument("-v", "--verbose", action="store_true",
+                      help="print every run's row (scenario, backend, status, RMSE, times) before the summary")
     p.add_argument("--report", action="store_true", help="write the report when the sweep ends")
     p.set_defaults(func=cmd_run)
 
@@ -443,7 +538,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--every", type=positive, default=10, help="keep every k-th QP of a replayed run")
     p.add_argument("--per-run", type=positive, default=3, help="QPs kept per replayed run")
     p.add_argument("--max-runs", type=positive, default=20, help="runs replayed from a run directory")
-    p.add_argument("--settings", default="low", help="profile of the suite's own success rates (--compare)")
+    p.add_argument("--settings", default="low",
+                   help="accuracy profile: the test sets' one qpbenchmark settings (low: low_accuracy) and --compare's")
     p.add_argument("--compare", action="store_true",
                    help="solve every exported QP with the suite's qpsolvers/* backends and report success rates")
     p.add_argument("--qpbenchmark", metavar="CMD",

@@ -1,18 +1,23 @@
 """The machine and software a sweep ran on, captured once per sweep (and once per Dask worker).
 
-Timings mean little without the machine behind them: CPU model, core count, the BLAS and
-its thread settings (threadpoolctl's view when it is installed, the OMP/OPENBLAS/MKL thread
-variables and OPENBLAS_CORETYPE always), OS, Python, and the version of every solver and
-modelling package the suite can call.
+Timings mean little without the machine and code behind them: the suite's git commit and
+whether the work tree had changes, the CPU (model, family/model/stepping, clock, caches and
+instruction-set flags from py-cpuinfo), core count, the BLAS libraries loaded and their
+threads (threadpoolctl), the OMP/OPENBLAS/MKL thread variables and OPENBLAS_CORETYPE, OS,
+Python, and the version of every solver and modelling package the suite can call.
 """
 from __future__ import annotations
 
+import functools
 import os
 import platform
 import socket
+import subprocess
 import sys
 import time
 from importlib import metadata
+from pathlib import Path
+
 from solvers.nlp.codegen import cpu_model
 
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "VECLIB_MAXIMUM_THREADS",
@@ -26,21 +31,51 @@ PACKAGES = ("cablebench", "numpy", "scipy", "casadi", "cvxpy", "qpsolvers", "osq
             "pyarrow", "pytest-benchmark")
 
 
+CPU_FIELDS = ("brand_raw", "vendor_id_raw", "arch", "bits", "count", "family", "model", "stepping",
+              "hz_advertised_friendly", "hz_actual_friendly", "l1_data_cache_size", "l2_cache_size",
+              "l3_cache_size", "flags")
+KEY_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512_vnni", "amx_tile", "neon", "sve")  # the report's
+REPO = Path(__file__).resolve().parents[1]  # the checkout this package runs from (editable install)
+
+
+def git_state(root: Path = REPO) -> dict:
+    """The commit of ``root``'s git work tree and whether its tracked files differ from it
+    (``dirty``); ``commit`` is None, with the reason, outside a git checkout."""
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, timeout=30,
+                              check=True).stdout.strip()
+
+    try:
+        if Path(git("rev-parse", "--show-toplevel")).resolve() != root.resolve():
+            return {"commit": None, "dirty": None, "reason": f"{root} is not the top of a git work tree"}
+        changed = git("status", "--porcelain", "--untracked-files=no").splitlines()
+        return {"commit": git("rev-parse", "HEAD"), "dirty": bool(changed), "n_changed_files": len(changed)}
+    except (OSError, subprocess.SubprocessError) as exc:
+        return {"commit": None, "dirty": None, "reason": f"no git checkout at {root}: {type(exc).__name__}"}
+
+
+@functools.lru_cache(maxsize=1)
+def cpu() -> dict:
+    """py-cpuinfo's description of the CPU (once per process: it takes about half a second)."""
+    import cpuinfo
+
+    try:
+        info = cpuinfo.get_cpu_info()
+    except Exception as exc:  # never let the record fail a run
+        return {"error": f"{type(exc).__name__}: {exc}"}
+    return {k: info[k] for k in CPU_FIELDS if k in info}
+
+
 def _blas() -> dict:
-    out: dict = {}
-    try:
-        from threadpoolctl import threadpool_info  # optional
+    import numpy as np
+    import scipy.linalg  # noqa: F401  (loads scipy's BLAS, so that threadpoolctl lists it)
+    from threadpoolctl import threadpool_info
 
-        out["threadpools"] = [
-            {k: info.get(k) for k in ("user_api", "internal_api", "prefix", "version", "num_threads",
-                                      "threading_layer", "architecture")}
-            for info in threadpool_info()
-        ]
-    except Exception:  # not installed: numpy's build configuration instead
-        out["threadpools"] = None
+    out: dict = {"threadpools": [
+        {k: info.get(k) for k in ("user_api", "internal_api", "prefix", "filepath", "version", "num_threads",
+                                  "threading_layer", "architecture")}
+        for info in threadpool_info()]}
     try:
-        import numpy as np
-
         deps = np.show_config(mode="dicts").get("Build Dependencies", {})
         out["numpy_blas"] = {k: {f: v.get(f) for f in ("name", "version", "openblas configuration") if f in v}
                              for k, v in deps.items() if isinstance(v, dict)}
@@ -64,7 +99,9 @@ def capture(backends: bool = True) -> dict:
     env = {
         "captured_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "host": socket.gethostname(),
+        "git": git_state(),
         "cpu_model": cpu_model(),
+        "cpu": cpu(),
         "cpu_count": os.cpu_count(),
         "cpu_affinity": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
         "machine": platform.machine(),
@@ -76,10 +113,8 @@ def capture(backends: bool = True) -> dict:
         "packages": package_versions(),
     }
     try:
-        import psutil  # optional
-
-        env["memory_gb"] = round(psutil.virtual_memory().total / 2**30, 1)
-    except Exception:
+        env["memory_gb"] = round(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30, 1)
+    except (AttributeError, ValueError, OSError):  # not POSIX
         pass
     if backends:
         from bench.suites import installed_backends
@@ -102,7 +137,17 @@ def capture(backends: bool = True) -> dict:
 
 def summary_rows(env: dict) -> list[tuple[str, str]]:
     """(field, value) rows for a report's environment table."""
-    rows = [("host", env.get("host", "")), ("CPU", env.get("cpu_model", "")),
+    g = env.get("git") or {}
+    commit = (f"{g['commit'][:12]}" + (f" (dirty: {g.get('n_changed_files')} tracked files changed)"
+                                       if g.get("dirty") else " (clean)")) if g.get("commit") else \
+        (g.get("reason") or "not recorded")
+    c = env.get("cpu") or {}
+    flags = [f for f in KEY_FLAGS if f in (c.get("flags") or ())]
+    cpu_detail = ", ".join(str(x) for x in (
+        f"family {c.get('family')} model {c.get('model')} stepping {c.get('stepping')}" if c.get("family") else "",
+        c.get("hz_advertised_friendly") or "", f"flags {' '.join(flags)}" if flags else "") if x)
+    rows = [("host", env.get("host", "")), ("git commit", commit),
+            ("CPU", env.get("cpu_model", "") + (f" ({cpu_detail})" if cpu_detail else "")),
             ("cores", f"{env.get('cpu_count')} (affinity {env.get('cpu_affinity')})"),
             ("memory", f"{env.get('memory_gb', '?')} GiB"), ("OS", env.get("os", "")),
             ("Python", env.get("python", ""))]

@@ -29,16 +29,21 @@ Definitions used below (also printed in the report):
 from __future__ import annotations
 
 import math
+import re
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from bench import plots
 from bench.store import Store, atomic_write
 
 SHIFT = 1e-3  # s, shift of the shifted geometric means of times (see the module docstring)
 FAIL_FACTOR = 10.0
-ACCURACY_FLOOR = 1e-14  # residuals below this are treated as this (ratios of exact zeros)
+ACCURACY_FLOOR = 1e-10  # residuals below this count as this: a tenth of the tightest profile's
+#   tolerance (high, 1e-9); ratios to exact zeros would make every other residual infinitely worse
 MIN_COMMON = 2.0  # s: the shortest common stretch on which thesis orderings are compared
 PROBLEM_KEYS = ("scenario", "controller", "settings", "horizon", "duration", "n_steps_requested", "seed", "repeat")
 
@@ -77,10 +82,13 @@ def _e(v) -> str:
 
 
 def _is_nan(v) -> bool:
+    """Missing: None, NaN, pandas' NA (nullable integer columns) or an empty string."""
+    if v is None or type(v).__name__ == "NAType":
+        return True
     try:
         return math.isnan(float(v))
     except (TypeError, ValueError):
-        return v is None or v == ""
+        return isinstance(v, str) and v == ""
 
 
 def _slug(*parts) -> str:
@@ -202,6 +210,32 @@ def canonical(df, scenario: str, controller: str):
     return max((r for _, r in d.iterrows()), key=key)
 
 
+def _stand_in(controller: str) -> str | None:
+    try:
+        from bench.suites import controllers
+
+        return getattr(controllers().get(controller), "table_stand_in", None)
+    except Exception:
+        return None
+
+
+def table_run(df, scenario: str, controller: str):
+    """(run, the controller that made it) for ``controller``'s row of a thesis table: its
+    canonical run, or the run of its declared stand-in (``Controller.table_stand_in``: the
+    default suite runs nmpc_rti in nmpc's rows) when that covers more of the scenario (more
+    steps; completed before not)."""
+    own = canonical(df, scenario, controller)
+    stand = _stand_in(controller)
+    alt = canonical(df, scenario, stand) if stand else None
+
+    def cover(r):
+        return (_num0(r.get("n_steps")), r.get("status") == "completed")
+
+    if alt is not None and (own is None or cover(alt) > cover(own)):
+        return alt, stand
+    return own, controller
+
+
 def _int(v) -> str:
     return "" if _is_nan(v) else str(int(float(v)))
 
@@ -238,11 +272,11 @@ def thesis_tables(df, store: Store | None = None) -> tuple[str, list[dict]]:
             ctrls = list(dict.fromkeys(list(sc.thesis) + list(sc.controllers)))
             rows, canon = [], {}
             for c in ctrls:
-                r = canonical(df, sc.name, c)
+                r, ran = table_run(df, sc.name, c)
                 th = sc.thesis.get(c)
                 if r is None and th is None:
                     continue
-                cells = [c]
+                cells = [c if ran == c else f"{c} (run as {ran})"]
                 cells += [_f(v, ".4f" if abs(v - round(v, 4)) < 1e-12 else ".5f") for v in th] if th else ["(not printed)", "", ""]
                 if r is not None:
                     canon[c] = r
@@ -443,6 +477,44 @@ def refused(row) -> bool:
     return row.get("status") in ("error", "crashed") and _num0(row.get("n_steps")) == 0
 
 
+def backend_kind(name: str) -> str:
+    """"qp", "lq" or "nlp" (``solvers.registry.accepts``); a backend not installed here is
+    judged by its name."""
+    from solvers.registry import accepts
+
+    try:
+        return accepts(name)
+    except Exception:
+        nlp = ("casadi/ipopt", "casadi/fatrop", "casadi/sqpmethod", "acados/sqp")
+        lq = ("riccati", "hpipm", "acados/hpipm")
+        return "nlp" if name.startswith(nlp) else "lq" if name.startswith(lq) else "qp"
+
+
+KIND_GROUPS = (("QP and LQ", frozenset({"qp", "lq"}), "qp"), ("NLP", frozenset({"nlp"}), "nlp"))
+NATIVE_QP = ("osqp", "piqp", "proxqp", "clarabel")
+
+
+def family(name: str) -> str:
+    """The family a backend is plotted with: its interface (cvxpy, qpsolvers, casadi conic,
+    native QP), the structure-exploiting LQ solvers, or the NLP interfaces."""
+    kind = backend_kind(name)
+    prefix = name.split("/", 1)[0] if "/" in name else ""
+    if kind == "lq":
+        return "LQ (structure-exploiting)"
+    if kind == "nlp":
+        return f"{prefix or name} NLP"
+    if name in NATIVE_QP:
+        return "native QP"
+    return {"cvxpy": "cvxpy", "qpsolvers": "qpsolvers", "casadi": "casadi conic"}.get(prefix, prefix or "other")
+
+
+def _of_kinds(groups, kinds):
+    """Each group reduced to its runs of backend ``kinds`` (None: all)."""
+    if kinds is None:
+        return list(groups)
+    return [g[[backend_kind(b or "") in kinds for b in g["backend"]]].reset_index(drop=True) for g in groups]
+
+
 def _comparable(groups):
     """The groups with the refused runs dropped."""
     out = []
@@ -452,10 +524,11 @@ def _comparable(groups):
     return out
 
 
-def profile_ratios(groups, metric) -> dict[str, np.ndarray]:
-    """Dolan-More ratios per backend over the problems with at least two backends."""
+def profile_ratios(groups, metric, kinds: set[str] | None = None) -> dict[str, np.ndarray]:
+    """Dolan-More ratios per backend over the problems with at least two backends (of the
+    backend ``kinds``, ``backend_kind``, when given: QP and NLP solvers never share a profile)."""
     per: dict[str, list[float]] = {}
-    for g in _comparable(groups):
+    for g in _of_kinds(_comparable(groups), kinds):
         if g["backend"].nunique() < 2:
             continue
         vals = {}
@@ -473,87 +546,461 @@ SGM_METRICS = (("solver time, median step", lambda r: float(r.get("solve_time_me
                ("wall time, worst step", lambda r: _wall(r, "max")))
 
 
-def sgm_table(groups, dt: float = 0.02) -> tuple[str, dict[str, float]]:
-    """Shifted geometric means per backend (see the module docstring) of the per-run
-    times in ``SGM_METRICS``, with success rates; returns (Markdown, sgm of the first)."""
+def sgm_data(groups, dt: float = 0.02, kinds: set[str] | None = None) -> list[dict]:
+    """Per backend (of ``kinds``), ranked like every ranking: the shifted geometric mean of
+    each of ``SGM_METRICS`` over the problems it ran with another backend of those kinds
+    (a failed run counts at the penalty of the module docstring), its success rate, mean
+    fraction of failed solves and number of problems."""
     per: list[dict[str, list[float]]] = [{} for _ in SGM_METRICS]
     per_ok: dict[str, list[bool]] = {}
     per_failed: dict[str, list[float]] = {}
-    for g in _comparable(groups):
+    for g in _of_kinds(_comparable(groups), kinds):
         if g["backend"].nunique() < 2:
             continue
         ok = [succeeded(r) for _, r in g.iterrows()]
         for (_, metric), store in zip(SGM_METRICS, per):
             vals = [metric(r) if o else math.nan for (_, r), o in zip(g.iterrows(), ok)]
-            good = [v for v in vals if np.isfinite(v)]
-            penalty = FAIL_FACTOR * max(good + [dt])
+            penalty = FAIL_FACTOR * max([v for v in vals if np.isfinite(v)] + [dt])
             for (_, r), v in zip(g.iterrows(), vals):
                 store.setdefault(r.get("backend") or "(default)", []).append(v if np.isfinite(v) else penalty)
         for (_, r), o in zip(g.iterrows(), ok):
             per_ok.setdefault(r.get("backend") or "(default)", []).append(o)
             per_failed.setdefault(r.get("backend") or "(default)", []).append(failure_fraction(r))
-    if not per_ok:
+    out = [{"backend": b, "sgm": [shifted_geomean(d[b]) for d in per], "success": float(np.mean(per_ok[b])),
+            "failed": float(np.mean(per_failed[b])), "problems": len(per_ok[b])} for b in per_ok]
+    return sorted(out, key=lambda e: (e["failed"], e["sgm"][1], e["backend"]))
+
+
+def sgm_table(groups, dt: float = 0.02, kinds: set[str] | None = None) -> tuple[str, dict[str, float]]:
+    """Shifted geometric means per backend (``sgm_data``) as Markdown, with success rates;
+    a backend that solved none of its problems shows no time (its means would be the
+    penalty alone). Returns (Markdown, backend -> sgm of the median wall time)."""
+    data = sgm_data(groups, dt, kinds)
+    if not data:
         return "", {}
-    sgms = [{b: shifted_geomean(v) for b, v in d.items()} for d in per]
-    bests = [min(d.values()) for d in sgms]
+    bests = [min((e["sgm"][i] for e in data if e["success"] > 0), default=math.nan) for i in range(len(SGM_METRICS))]
     heads = ["backend", "failed solves", "success rate", "problems"]
     for name, _ in SGM_METRICS:
         heads += [f"sgm {name} (ms)", "relative"]
     rows = []
-    ranked = sorted(sgms[1], key=lambda b: (float(np.mean(per_failed[b])), sgms[1][b]))
-    for b in ranked:
-        cells = [b, f"{100 * np.mean(per_failed[b]):.0f} %", f"{100 * np.mean(per_ok[b]):.0f} %", len(per_ok[b])]
-        for d, best in zip(sgms, bests):
-            cells += [_ms(d[b]), f"{d[b] / best:.2f}" if best > 0 else ""]
+    for e in data:
+        cells = [e["backend"], f"{100 * e['failed']:.0f} %", f"{100 * e['success']:.0f} %", e["problems"]]
+        for v, best in zip(e["sgm"], bests):
+            cells += ["none solved", ""] if e["success"] == 0 else [_ms(v), f"{v / best:.2f}" if best > 0 else ""]
         rows.append(cells)
-    return md_table(heads, rows), {b: sgms[1][b] for b in ranked}
+    return md_table(heads, rows), {e["backend"]: e["sgm"][1] for e in data}
 
 
-SINGLES_PER_FIGURE = 12  # single-backend problems gathered into one per-step figure
+SINGLES_PER_FIGURE = 8  # single-backend problems gathered into one per-step figure
 
 
-def _solve_series(store: Store, row) -> np.ndarray | None:
+def _step_series(store: Store, row) -> np.ndarray | None:
+    """Per-step wall time of the solve calls of a run (solver time where no wall time is stored)."""
     tr = store.load_trace(row["run_id"])
-    if tr is not None and "solve_solve_time" in tr and np.isfinite(tr["solve_solve_time"]).any():
-        return tr["solve_solve_time"]
+    for key in ("solve_wall_time", "solve_solve_time"):
+        if tr is not None and key in tr and np.isfinite(tr[key]).any():
+            return tr[key]
     return None
 
 
+def _short_title(r) -> str:
+    """A run named in a few words: scenario / controller, horizon [backend]."""
+    n = "" if _is_nan(r.get("horizon")) else f", N {_int(r.get('horizon'))}"
+    return f"{r['scenario']} / {r['controller']}{n} [{r.get('backend') or 'default'}]"
+
+
+def _ranked(g):
+    """The rows of a problem in ranking order (``rank_key`` on the median wall time)."""
+    return [r for _, r in sorted(g.iterrows(), key=lambda ir: rank_key(ir[1], _wall(ir[1], "median")))]
+
+
 def _step_figures(groups, store: Store):
-    """(title, {label: per-step solve times}, file slug) of the per-step figures: one per
-    problem with two or more backends (backend sweeps first), then the single-backend
-    problems in figures of ``SINGLES_PER_FIGURE`` series labelled by problem."""
+    """(title, {label: per-step times}, ranking, {label: failed fraction}, file slug) of the
+    per-step figures: one per problem with two or more backends (backend sweeps first), then
+    the single-backend problems, ``SINGLES_PER_FIGURE`` to a figure, labelled by problem."""
     multi = sorted((g for g in groups if g["backend"].nunique() >= 2), key=lambda g: -g["backend"].nunique())
     for g in multi:
-        series = {}
-        for _, r in g.iterrows():
-            v = _solve_series(store, r)
+        series, failed = {}, {}
+        for r in _ranked(g):
+            v = _step_series(store, r)
             if v is not None:
-                series[r.get("backend") or "(default)"] = v
+                name = r.get("backend") or "(default)"
+                series[name], failed[name] = v, failure_fraction(r)
         if series:
-            yield (_problem_title(g), series,
-                   _slug(*[g.iloc[0].get(k) for k in PROBLEM_KEYS]))
-    singles = {}
+            yield (_problem_title(g), series, list(series), failed, _slug(*[g.iloc[0].get(k) for k in PROBLEM_KEYS]))
+    singles, failed = {}, {}
     for g in groups:
         if g["backend"].nunique() >= 2:
             continue
-        for _, r in g.iterrows():
-            v = _solve_series(store, r)
+        for r in _ranked(g):
+            v = _step_series(store, r)
             if v is not None:
-                singles[f"{_problem_title(g)} [{r.get('backend') or 'default'}]"] = v
-    names = list(singles)
+                name = _short_title(r)
+                singles[name], failed[name] = v, failure_fraction(r)
+    names = sorted(singles, key=lambda n: (failed[n], float(np.nanmedian(singles[n]))))
+    n_figs = math.ceil(len(names) / SINGLES_PER_FIGURE)
     for i in range(0, len(names), SINGLES_PER_FIGURE):
         part = names[i:i + SINGLES_PER_FIGURE]
         n = i // SINGLES_PER_FIGURE + 1
-        yield (f"Problems run by one backend ({n} of {math.ceil(len(names) / SINGLES_PER_FIGURE)})",
-               {k: singles[k] for k in part}, f"single-backend-{n}")
+        yield (f"Problems run by one backend ({n} of {n_figs})", {k: singles[k] for k in part}, part,
+               {k: failed[k] for k in part}, f"single-backend-{n}")
+
+
+# ---- the summary ----------------------------------------------------------------------------
+def best_backends(groups) -> dict[str, dict]:
+    """Per controller that uses a backend: its backends ranked (fewest failed solves, then
+    median per-step wall time of the solve, then the worst step, then accuracy), on the
+    problems it ran with several backends (else on all its runs), with the run counts."""
+    by_ctrl: dict[str, list] = {}
+    for g in _comparable(groups):
+        if len(g):
+            by_ctrl.setdefault(g.iloc[0]["controller"], []).append(g)
+    out = {}
+    for ctrl, gs in by_ctrl.items():
+        multi = [g for g in gs if g["backend"].nunique() >= 2]
+        use = multi or gs
+        per: dict[str, list] = {}
+        for g in use:
+            for _, r in g.iterrows():
+                per.setdefault(r.get("backend") or "(default)", []).append(r)
+        ranked = []
+        for b, rows in per.items():
+            done = [r for r in rows if r.get("status") == "completed"]
+            med = [_wall(r, "median") for r in done]
+            worst = [_wall(r, "max") for r in done]
+            acc = [accuracy(r) for r in done]
+            ranked.append({"backend": b, "kind": backend_kind(b), "runs": len(rows),
+                           "failed": float(np.mean([failure_fraction(r) for r in rows])),
+                           "median": _finite_stat(med, np.median), "worst": _finite_stat(worst, np.max),
+                           "accuracy": _finite_stat(acc, np.max)})
+        ranked.sort(key=lambda e: (e["failed"], *(v if np.isfinite(v) else math.inf
+                                                  for v in (e["median"], e["worst"], e["accuracy"])), e["backend"]))
+        out[ctrl] = {"ranked": ranked, "problems": len(use), "compared": bool(multi),
+                     "runs": sum(len(g) for g in use)}
+    return out
+
+
+def _finite_stat(values, fn) -> float:
+    v = [x for x in values if np.isfinite(x)]
+    return float(fn(v)) if v else math.nan
+
+
+def _backend_cell(e: dict) -> str:
+    times = (f"{_ms(e['median'])} / {_ms(e['worst'])} ms" if np.isfinite(e["median"]) else "no time")
+    acc = ("" if not np.isfinite(e["accuracy"]) else f", res ≤{ACCURACY_FLOOR:.0e}"
+           if e["accuracy"] <= ACCURACY_FLOOR else f", res {e['accuracy']:.0e}")
+    runs = f"{e['runs']} run{'s' if e['runs'] != 1 else ''}"
+    return f"**{e['backend']}**: {100 * e['failed']:.0f} % failed, {times}{acc} ({runs})"
+
+
+TOP = 3  # backends named per controller in the summary
+
+
+def thesis_verdicts(thesis_md: str, orderings: list[dict]) -> list[tuple[str, str]]:
+    """(outcome, line) of every thesis claim in the store: "holds" and "does not hold" from
+    ``thesis_tables``' orderings, "not comparable" from its text, each with its basis."""
+    out = []
+    for o in orderings:
+        claim = (f"{', '.join(o['thesis'])} keeps the state bounds" if "constraint" in o["basis"]
+                 else f"thesis {' < '.join(o['thesis'])}, suite {' < '.join(o['suite'])}")
+        basis = re.sub(r"the first (\S+) s, common to these runs \(the thesis' values cover (\S+) s\)",
+                       r"the first \1 s of \2 s", o["basis"])
+        out.append(("holds" if o["holds"] else "does not hold",
+                    f"Table {o['table']} `{o['scenario']}`: {claim} (basis: {basis})"))
+    table = scenario = None
+    for line in thesis_md.splitlines():
+        if m := re.match(r"### Table (\S+)", line):
+            table = m.group(1)
+        elif m := re.match(r"\*\*(\S+)\*\* — ", line):
+            scenario = m.group(1)
+        elif m := re.match(r"\((ordering|constraint claim)(?: over the (\S+) window)? not comparable: (.*?)\)(?: |$)",
+                           line):
+            what = "constraint claim" if m.group(1) != "ordering" else (
+                f"ordering over the {m.group(2)} window" if m.group(2) else "ordering")
+            out.append(("not comparable", f"Table {table} `{scenario}`, {what}: {m.group(3)}"))
+    order = {"holds": 0, "does not hold": 1, "not comparable": 2}
+    return sorted(out, key=lambda o: order[o[0]])
+
+
+def _failed_line(status: str, rows) -> str:
+    """One status' failing runs: count, grouped by controller and backend, one message."""
+    by_ctrl: dict[str, list[str]] = {}
+    for r in rows:
+        by_ctrl.setdefault(r["controller"], []).append(r.get("backend") or "default")
+    parts = []
+    for ctrl, bs in sorted(by_ctrl.items(), key=lambda kv: -len(kv[1])):
+        names = ", ".join(dict.fromkeys(bs[:3])) + (f", +{len(bs) - 3}" if len(bs) > 3 else "")
+        parts.append(f"{ctrl} {len(bs)} ({names})")
+    who, more = "; ".join(parts), ""
+    msg = next((str(r.get("message")) for r in rows if not _is_nan(r.get("message")) and r.get("message")), "")
+    msg = f" (e.g. \"{msg[:110]}\")" if msg else ""
+    return f"- **{status}** ({len(rows)}): {who}{more}{msg}"
+
+
+# ---- the sections ---------------------------------------------------------------------------
+@dataclass
+class _Context:
+    """What the sections of one report share."""
+
+    store: Store
+    df: Any
+    groups: list
+    fig_dir: Path
+    max_figures: int
+    thesis_md: str
+    orderings: list[dict]
+
+
+def section_summary(c: _Context) -> str:
+    """The answers first: best backends per controller, thesis verdicts, what failed."""
+    md = ["## Summary\n"]
+    best = best_backends(c.groups)
+    if best:
+        md.append(f"**Best backends per controller**, ranked by the fraction of failed solves (a run that did not "
+                  f"complete counts as 100 %), then the median per-step wall time of the solve call, then the worst "
+                  f"step (median / worst, over the runs), then accuracy (*res*: worst KKT residual). Compared on "
+                  f"the problems each controller ran with several backends; "
+                  f"details in [Solver comparison](#solver-comparison-per-scenario).\n")
+        rows = []
+        for ctrl, b in best.items():
+            kinds = sorted({e["kind"] for e in b["ranked"]})
+            basis = (f"{len(b['ranked'])} backends, {b['runs']} runs on {b['problems']} problem"
+                     f"{'s' if b['problems'] > 1 else ''}" if b["compared"] else f"one backend, {b['runs']} runs")
+            top = [_backend_cell(e) for e in b["ranked"][:TOP]]
+            rows.append([ctrl, "/".join(k.upper() for k in kinds), basis] + top + [""] * (TOP - len(top)))
+        md.append(md_table(["controller", "kind", "compared on", "1st", "2nd", "3rd"], rows) + "\n")
+    verdicts = thesis_verdicts(c.thesis_md, c.orderings)
+    if verdicts:
+        counts = {k: sum(v[0] == k for v in verdicts) for k in ("holds", "does not hold", "not comparable")}
+        md.append(f"**Thesis verdicts**: {counts['holds']} hold, {counts['does not hold']} do not hold, "
+                  f"{counts['not comparable']} not comparable "
+                  f"([details](#thesis-tables-the-thesis-rmse-m-beside-the-suites)).\n")
+        md += [f"- {outcome}: {line}" for outcome, line in verdicts]
+        md.append("")
+    df = c.df
+    if len(df):
+        counts = df["status"].value_counts().to_dict()
+        n_fail = sum(1 for _, r in df.iterrows() if r.get("status") == "completed" and not succeeded(r))
+        md.append(f"**What failed**: of {len(df)} runs, " + ", ".join(
+            f"{n} {s}" + (f" ({n_fail} of them with failed solves)" if s == "completed" and n_fail else "")
+            for s, n in sorted(counts.items(), key=lambda kv: (kv[0] != "completed", -kv[1]))) + ".\n")
+        bad: dict[str, list] = {}
+        for _, r in df.iterrows():
+            if not succeeded(r):
+                key = "completed with failed solves" if r.get("status") == "completed" else str(r.get("status"))
+                bad.setdefault(key, []).append(r)
+        md += [_failed_line(s, rows) for s, rows in sorted(bad.items(), key=lambda kv: -len(kv[1]))]
+        md.append("\nEvery failing run with its message: [Failures](#failures).\n" if bad else
+                  "Every run completed and every solve succeeded.\n")
+    return "\n".join(md)
+
+
+def section_environment(c: _Context) -> str:
+    """The machine and software the runs were made on."""
+    from bench.environment import summary_rows
+
+    env = c.store.environment()
+    md = ["## Environment\n"]
+    client = env.get("client") or {}
+    if not client:
+        return "\n".join(md + ["No environment.json in this store.\n"])
+    md.append(f"Executor: {env.get('executor', '?')}.\n")
+    md.append(md_table(["", ""], [list(r) for r in summary_rows(client)]))
+    workers = env.get("workers") or {}
+    if workers and isinstance(workers, dict):
+        wrows = [[addr, w.get("host", ""), w.get("cpu_model", ""), w.get("cpu_count", ""),
+                  ", ".join(f"{k}={v}" for k, v in (w.get("thread_env") or {}).items() if v)]
+                 for addr, w in workers.items() if isinstance(w, dict)]
+        if wrows:
+            md.append("\nDask workers:\n\n" + md_table(["worker", "host", "CPU", "cores", "thread variables"], wrows))
+    if len(c.df) and "wall_time" in c.df:
+        cpu = (f" (CPU time of the runs' processes: {c.df['cpu_time'].astype(float).sum():.1f} s)"
+               if "cpu_time" in c.df else "")
+        md.append(f"\nSum of run wall times: {c.df['wall_time'].astype(float).sum():.1f} s{cpu}.")
+    return "\n".join(md) + "\n"
+
+
+def section_thesis(c: _Context) -> str:
+    """Each thesis table: the thesis' RMSE beside the suite's, and whether its ordering holds."""
+    return "## Thesis tables: the thesis' RMSE (m) beside the suite's\n\n" + (c.thesis_md or "No runs.\n")
+
+
+def section_comparison(c: _Context) -> str:
+    """One table per problem: every backend's outcome, times and residuals."""
+    md = ["## Solver comparison per scenario\n",
+          "Sorted by the fraction of failed solves (a run that did not complete counts as 100 %), then "
+          "median per-step wall time. *steps*: control steps run (of those "
+          "planned, when the run stopped early); *failed solves (suite)*: steps whose solve failed by the "
+          "suite's verdict (the solve was not verified at the run's accuracy profile, or a fallback input "
+          "was applied), of the steps that solved, by category: the solver's status, *optimal_unverified* "
+          "where the solver claimed optimal and the check refused the answer, *fallback*; *solver "
+          "statuses*: what the solver claimed, per step; "
+          "*state viol* / *input viol*: the worst excursion of the plant trajectory beyond the scenario's "
+          "state bounds (m or rad) and of the applied rotor thrusts beyond their limits (N); *slack max*: "
+          "the largest soft-constraint slack any plan used (MPC; empty where the controller has none). "
+          "*solve* is the time the solver reports "
+          "(as each backend reads it: a modelling layer can misreport it), *wall* the whole solve call the "
+          "controller waits for (solver + modelling layer), *setup* the controller's one-off setup, "
+          "*overhead* the median of wall minus solver time. Residuals and cost error are the worst over "
+          "the run's steps. Times are summed over a step's solves (ILQR iterates several).\n"]
+    if not c.groups:
+        md.append("No optimisation-based controller in this store.\n")
+    for g in c.groups:
+        md.append(f"### {_problem_title(g)}\n")
+        md.append(comparison_table(g) + "\n")
+    return "\n".join(md)
+
+
+PROFILE_METRICS = (("wall", lambda r: _wall(r, "median"), "median per-step wall time of the solve call"),
+                   ("worst", lambda r: _wall(r, "max"), "worst-step wall time of the solve call"),
+                   ("accuracy", accuracy, f"worst KKT residual (max of primal, dual, gap; floor {ACCURACY_FLOOR:g})"))
+
+
+def section_profiles(c: _Context) -> str:
+    """Dolan-More profiles and shifted geometric means, QP/LQ and NLP backends apart."""
+    md = ["## Performance profiles and shifted geometric means\n",
+          "A *problem* is one closed-loop task (scenario, controller, profile, horizon, duration, steps, "
+          "seed, repeat) run by two or more backends of one kind. QP and LQ backends (which solve the same "
+          "QPs, the LQ ones from their stage structure) share the profiles; NLP backends have their own. "
+          "A run succeeds when it completed and none of its "
+          "solves failed by the suite's verdict (a solver's claim of optimal counts only if verified); "
+          "the tables are sorted by the mean fraction of failed solves per problem (a run that did not "
+          "complete counts as 100 %), then by the shifted geometric mean of the median per-step wall "
+          "time. Runs that failed before their first step (the controller refused the backend, or its "
+          "setup failed) are left out here and listed under Failures. Dolan-Moré profile: for each backend "
+          "the fraction of problems it solved within a factor tau of the best backend on that problem "
+          "(failures never count); one panel per backend family, the other families in grey. "
+          f"Accuracy ratios are taken to residuals of at least {ACCURACY_FLOOR:g} (a tenth of the tightest "
+          "profile's tolerance): below that, every answer is as accurate as any profile asks. "
+          f"Shifted geometric mean: exp(mean(log(t + s))) - s with s = {SHIFT * 1e3:g} ms; failures count at "
+          f"{FAIL_FACTOR:g}x the slowest success on the problem (at least one 20 ms control period); a "
+          "backend that solved none of its problems shows no time. "
+          "Why 1 ms and not qpbenchmark's 10 s: for solves of 0.01 to 10 ms a 10 s shift makes "
+          "log(t + s) ≈ log(s) + t/s, i.e. an arithmetic mean dominated by the slowest problems; "
+          "1 ms is 5 % of the control period, so ratios between fast solvers survive while differences "
+          "far below what matters for real-time control are damped.\n"]
+    any_kind = False
+    for label, kinds, tag in KIND_GROUPS:
+        gs = [g for g in _of_kinds(_comparable(c.groups), kinds) if g["backend"].nunique() >= 2]
+        if not gs:
+            continue
+        any_kind = True
+        md.append(f"### {label} backends ({len(gs)} problem{'s' if len(gs) > 1 else ''})\n")
+        table, _ = sgm_table(c.groups, kinds=kinds)
+        md.append(table + "\n")
+        data = sgm_data(c.groups, kinds=kinds)
+        p = plots.sgm_dots([{"name": e["backend"], "value": 1e3 * e["sgm"][1], "success": e["success"],
+                             "problems": e["problems"]} for e in data], c.fig_dir / f"sgm_{tag}.png",
+                           title=f"{label}: shifted geometric mean of the median per-step wall time (s = 1 ms)",
+                           xlabel="ms (log scale: equal distances are equal ratios)")
+        md.append(f"![sgm {tag}](fig/{p.name})\n")
+        fam = {b: family(b) for g in gs for b in g["backend"]}
+        for name, metric, what in PROFILE_METRICS:
+            ratios = profile_ratios(c.groups, metric, kinds)
+            if ratios:
+                p = plots.performance_profile(ratios, c.fig_dir / f"profile_{name}_{tag}.png", family=fam,
+                                              title=f"{label} backends: performance profile of the {what} "
+                                                    f"({len(gs)} problems)",
+                                              xlabel=f"within this factor of the best {name}")
+                md.append(f"![profile {name} {tag}](fig/{p.name})\n")
+    if not any_kind:
+        md.append("No problem was run by two or more backends of one kind.\n")
+    return "\n".join(md)
+
+
+def section_steps(c: _Context) -> str:
+    """Per-step solve-time figures, one per multi-backend problem, then the single-backend ones."""
+    md = ["## Per-step solve times\n",
+          "Wall time of each control step's solve call (what the controller waits for). Left: the best-"
+          "ranked series step by step (log scale), so spikes show; right: every series, ranked top to "
+          "bottom by failed solves then median (box = quartiles, whiskers 5-95 %, red dot = worst step; a "
+          "label in red gives the fraction of failed solves). The dashed line is the 20 ms control period. "
+          f"The problems run by one backend only are gathered, {SINGLES_PER_FIGURE} to a figure.\n"]
+    n_fig = 0
+    for title, series, order, failed, slug in _step_figures(_comparable(c.groups), c.store):
+        if n_fig >= c.max_figures:
+            md.append(f"(further figures omitted: more than {c.max_figures})\n")
+            break
+        p = plots.solve_time_steps(series, c.fig_dir / f"steps_{slug}.png", title=title, budget=0.02,
+                                   order=order, failed=failed)
+        md.append(f"### {title}\n\n![steps](fig/{p.name})\n")
+        n_fig += 1
+    if n_fig == 0:
+        md.append("No per-step solve times in this store.\n")
+    return "\n".join(md)
+
+
+def section_trajectories(c: _Context) -> str:
+    """Each scenario's canonical run per controller against the reference."""
+    md = ["## Payload trajectories\n",
+          "Each scenario's canonical run per controller (longest, seed 0, default profile and backend) "
+          "against the reference: top view, and the payload's distance to its reference over time (log scale). "
+          "The top view's axes are set by the reference and the starting points; a run that leaves them is "
+          "cut there and marked with a red cross; a marker shows where each run ended.\n"]
+    n_traj = 0
+    for name in dict.fromkeys(c.df["scenario"]) if len(c.df) else []:
+        if n_traj >= c.max_figures:
+            md.append(f"(further figures omitted: more than {c.max_figures})\n")
+            break
+        ref, runs, errors, dt = None, {}, {}, 0.02
+        for ctrl in dict.fromkeys(c.df[c.df["scenario"] == name]["controller"]):
+            r = canonical(c.df, name, ctrl)
+            tr = c.store.load_trace(r["run_id"]) if r is not None else None
+            if tr is None or not len(tr.get("x", [])):
+                continue
+            if "t" in tr and len(tr["t"]) > 1:
+                dt = float(tr["t"][1] - tr["t"][0])
+            if ref is None or len(tr["x_ref"]) > len(ref):
+                ref = tr["x_ref"][:, 0:6:2]
+            label = f"{ctrl} ({r.get('status')}, {len(tr['x']) - 1} steps)"
+            runs[label] = tr["x"][:, 0:6:2]
+            errors[label] = np.linalg.norm(tr["x"][:, 0:6:2] - tr["x_ref"][:, 0:6:2], axis=1)
+        if ref is None:
+            continue
+        p = plots.trajectories(ref, runs, c.fig_dir / f"traj_{_slug(name)}.png", title=name, dt=dt, errors=errors)
+        md.append(f"### {name}\n\n![trajectory](fig/{p.name})\n")
+        n_traj += 1
+    return "\n".join(md)
+
+
+def section_failures(c: _Context) -> str:
+    """Every run that did not complete or had failed solves, with its message."""
+    md = ["## Failures\n"]
+    bad = c.df[[not succeeded(r) for _, r in c.df.iterrows()]] if len(c.df) else c.df
+    if not len(bad):
+        return "\n".join(md + ["None: every run completed and every solve succeeded.\n"])
+    rows = [[r["run_id"], r["scenario"], r["controller"], r.get("backend") or "", r.get("settings"),
+             r.get("status"), _int(r.get("n_failures")),
+             r.get("failure_statuses") if not _is_nan(r.get("failure_statuses")) else "",
+             (str(r.get("message")) if not _is_nan(r.get("message")) else "")[:160]]
+            for _, r in bad.iterrows()]
+    md.append(f"{len(bad)} of {len(c.df)} runs did not complete or had failed solves.\n")
+    md.append(md_table(["run_id", "scenario", "controller", "backend", "profile", "status", "failed solves",
+                        "solve statuses", "message"], rows))
+    return "\n".join(md) + "\n"
+
+
+DETAIL_SECTIONS = (section_environment, section_thesis, section_comparison, section_profiles, section_steps,
+                   section_trajectories, section_failures)
+
+
+def anchor(heading: str) -> str:
+    """The anchor GitHub gives a Markdown heading: lower case, punctuation dropped, spaces as hyphens."""
+    text = re.sub(r"[^\w\- ]", "", heading.strip().lstrip("#").strip().lower())
+    return text.replace(" ", "-")
+
+
+def contents(sections: list[str]) -> str:
+    """A table of contents of the sections' level-2 headings."""
+    heads = [ln[3:].strip() for s in sections for ln in s.splitlines() if ln.startswith("## ")]
+    return "## Contents\n\n" + "\n".join(f"- [{h}](#{anchor(h)})" for h in heads) + "\n"
 
 
 # ---- the report -----------------------------------------------------------------------------
 def write_report(run_dir: str | Path, out: str | Path | None = None, *, max_figures: int = 40) -> Path:
-    from bench import plots
-    from bench.environment import summary_rows
-
+    """Write ``report.md`` and its figures (``fig/``) for the store at ``run_dir``: the
+    summary first, a table of contents, then one detail section per function of
+    ``DETAIL_SECTIONS``."""
     store = Store(run_dir)
     df = store.table(reload=True)
     out = Path(out) if out else Path(run_dir) / "report"
@@ -561,165 +1008,12 @@ def write_report(run_dir: str | Path, out: str | Path | None = None, *, max_figu
     fig_dir.mkdir(parents=True, exist_ok=True)
     for old in fig_dir.glob("*.png"):  # figures of an earlier report of this store
         old.unlink()
-    env = store.environment()
-    md: list[str] = [f"# cablebench report: `{Path(run_dir).name}`\n",
-                     f"Generated {time.strftime('%Y-%m-%d %H:%M:%S')} from `{run_dir}` "
-                     f"({len(df)} runs; table `runs.csv`, per-step traces in `traces/`).\n"]
-    if len(df):
-        counts = df["status"].value_counts().to_dict()
-        md.append("Run statuses: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())) +
-                  f". Runs with failed solves: {int((df['n_failures'].fillna(0).astype(float) > 0).sum())}.\n")
-        if "wall_time" in df:
-            cpu = (f" (CPU time of the runs' processes: {df['cpu_time'].astype(float).sum():.1f} s)"
-                   if "cpu_time" in df else "")
-            md.append(f"Sum of run wall times: {df['wall_time'].astype(float).sum():.1f} s{cpu}.\n")
-
-    # environment
-    md.append("## Environment\n")
-    client = env.get("client") or {}
-    if client:
-        md.append(f"Executor: {env.get('executor', '?')}.\n")
-        md.append(md_table(["", ""], [list(r) for r in summary_rows(client)]))
-        workers = env.get("workers") or {}
-        if workers and isinstance(workers, dict):
-            wrows = [[addr, w.get("host", ""), w.get("cpu_model", ""), w.get("cpu_count", ""),
-                      ", ".join(f"{k}={v}" for k, v in (w.get("thread_env") or {}).items() if v)]
-                     for addr, w in workers.items() if isinstance(w, dict)]
-            if wrows:
-                md.append("\nDask workers:\n\n" + md_table(["worker", "host", "CPU", "cores", "thread variables"], wrows))
-    else:
-        md.append("No environment.json in this store.")
-    md.append("")
-
-    # thesis tables
-    md.append("## Thesis tables: the thesis' RMSE (m) beside the suite's\n")
-    if len(df):
-        text, _ = thesis_tables(df, store)
-        md.append(text)
-
-    # solver comparisons
-    groups = problems(df)
-    md.append("## Solver comparison per scenario\n")
-    md.append("Sorted by the fraction of failed solves (a run that did not complete counts as 100 %), then "
-              "median per-step wall time. *steps*: control steps run (of those "
-              "planned, when the run stopped early); *failed solves (suite)*: steps whose solve failed by the "
-              "suite's verdict (the solve was not verified at the run's accuracy profile, or a fallback input "
-              "was applied), of the steps that solved, by category: the solver's status, *optimal_unverified* "
-              "where the solver claimed optimal and the check refused the answer, *fallback*; *solver "
-              "statuses*: what the solver claimed, per step; "
-              "*state viol* / *input viol*: the worst excursion of the plant trajectory beyond the scenario's "
-              "state bounds (m or rad) and of the applied rotor thrusts beyond their limits (N); *slack max*: "
-              "the largest soft-constraint slack any plan used (MPC; empty where the controller has none). "
-              "*solve* is the time the solver reports "
-              "(as each backend reads it: a modelling layer can misreport it), *wall* the whole solve call the "
-              "controller waits for (solver + modelling layer), *setup* the controller's one-off setup, "
-              "*overhead* the median of wall minus solver time. Residuals and cost error are the worst over "
-              "the run's steps. Times are summed over a step's solves (ILQR iterates several).\n")
-    if not groups:
-        md.append("No optimisation-based controller in this store.\n")
-    for g in groups:
-        md.append(f"### {_problem_title(g)}\n")
-        md.append(comparison_table(g) + "\n")
-
-    # aggregates
-    md.append("## Performance profiles and shifted geometric means\n")
-    md.append("A *problem* is one closed-loop task (scenario, controller, profile, horizon, duration, steps, "
-              "seed, repeat) run by two or more backends. A run succeeds when it completed and none of its "
-              "solves failed by the suite's verdict (a solver's claim of optimal counts only if verified); "
-              "the table is sorted by the mean fraction of failed solves per problem (a run that did not "
-              "complete counts as 100 %), then by the shifted geometric mean of the median per-step wall "
-              "time. Runs that failed before their first step (the controller refused the backend, or its "
-              "setup failed) are left out here and listed under Failures. Dolan-Moré profile: for each backend the fraction of problems it solved within a "
-              "factor tau of the best backend on that problem (failures never count). "
-              f"Shifted geometric mean: exp(mean(log(t + s))) - s with s = {SHIFT * 1e3:g} ms; failures count at "
-              f"{FAIL_FACTOR:g}x the slowest success on the problem (at least one 20 ms control period). "
-              "Why 1 ms and not qpbenchmark's 10 s: for solves of 0.01 to 10 ms a 10 s shift makes "
-              "log(t + s) ≈ log(s) + t/s, i.e. an arithmetic mean dominated by the slowest problems; "
-              "1 ms is 5 % of the control period, so ratios between fast solvers survive while differences "
-              "far below what matters for real-time control are damped.\n")
-    n_multi = sum(1 for g in _comparable(groups) if g["backend"].nunique() >= 2)
-    if n_multi:
-        figs = []
-        for name, metric, label in (
-                ("time", lambda r: float(r.get("solve_time_median")), "median per-step solver time"),
-                ("wall", lambda r: _wall(r, "median"), "median per-step wall time of the solve call"),
-                ("worst", lambda r: _wall(r, "max"), "worst-step wall time of the solve call"),
-                ("accuracy", accuracy, "worst KKT residual (max of primal, dual, gap)")):
-            ratios = profile_ratios(groups, metric)
-            if ratios:
-                p = plots.performance_profile(ratios, fig_dir / f"profile_{name}.png",
-                                              title=f"Performance profile: {label} ({n_multi} problems)",
-                                              xlabel=f"tau: within this factor of the best {label}")
-                figs.append(f"![profile {name}](fig/{p.name})")
-        md.append("\n\n".join(figs) + "\n")
-        table, sg = sgm_table(groups)
-        md.append(table + "\n")
-        if sg:
-            p = plots.bars({k: v * 1e3 for k, v in sg.items()}, fig_dir / "sgm_time.png",
-                           title="Shifted geometric mean of the median per-step wall time of the solve (s = 1 ms)",
-                           xlabel="ms", order=list(sg))
-            md.append(f"![sgm](fig/{p.name})\n")
-    else:
-        md.append("No problem was run by two or more backends.\n")
-
-    # per-step solve times
-    md.append("## Per-step solve times\n")
-    md.append("Left: solver time of every control step (log scale), so spikes show (legend up to 12 "
-              "series; the right panel names them all); right: distribution per series (box = quartiles, "
-              "whiskers 5-95 %, red dot = worst step). One figure per problem run by several backends; the "
-              f"problems run by one backend only are gathered, {SINGLES_PER_FIGURE} to a figure.\n")
-    n_fig = 0
-    for title, series, slug in _step_figures(_comparable(groups), store):
-        if n_fig >= max_figures:
-            md.append(f"(further figures omitted: more than {max_figures})\n")
-            break
-        p = plots.solve_time_steps(series, fig_dir / f"steps_{slug}.png", title=title, budget=0.02)
-        md.append(f"### {title}\n\n![steps](fig/{p.name})\n")
-        n_fig += 1
-    if n_fig == 0:
-        md.append("No per-step solve times in this store.\n")
-
-    # trajectories
-    md.append("## Payload trajectories\n")
-    md.append("Each scenario's canonical run per controller (longest, seed 0, default profile and backend) "
-              "against the reference: 3-D view and top view.\n")
-    n_traj = 0
-    for name in dict.fromkeys(df["scenario"]) if len(df) else []:
-        if n_traj >= max_figures:
-            break
-        ref, runs = None, {}
-        for c in dict.fromkeys(df[df["scenario"] == name]["controller"]):
-            r = canonical(df, name, c)
-            tr = store.load_trace(r["run_id"]) if r is not None else None
-            if tr is None or not len(tr.get("x", [])):
-                continue
-            pos = tr["x"][:, 0:6:2]
-            if ref is None or len(tr["x_ref"]) > len(ref):
-                ref = tr["x_ref"][:, 0:6:2]
-            runs[f"{c} ({r.get('status')}, {len(pos) - 1} steps)"] = pos
-        if ref is None:
-            continue
-        p = plots.trajectories(ref, runs, fig_dir / f"traj_{_slug(name)}.png", title=name)
-        md.append(f"### {name}\n\n![trajectory](fig/{p.name})\n")
-        n_traj += 1
-
-    # failures
-    md.append("## Failures\n")
-    if len(df):
-        bad = df[[not succeeded(r) for _, r in df.iterrows()]]
-    else:
-        bad = df
-    if len(bad):
-        rows = [[r["run_id"], r["scenario"], r["controller"], r.get("backend") or "", r.get("settings"),
-                 r.get("status"), _int(r.get("n_failures")),
-                 r.get("failure_statuses") if not _is_nan(r.get("failure_statuses")) else "",
-                 (str(r.get("message")) if not _is_nan(r.get("message")) else "")[:160]]
-                for _, r in bad.iterrows()]
-        md.append(f"{len(bad)} of {len(df)} runs did not complete or had failed solves.\n")
-        md.append(md_table(["run_id", "scenario", "controller", "backend", "profile", "status", "failed solves",
-                            "solve statuses", "message"], rows))
-    else:
-        md.append("None: every run completed and every solve succeeded.")
-    md.append("")
-    path = atomic_write(out / "report.md", "\n".join(md) + "\n")
-    return path
+    thesis_md, orderings = thesis_tables(df, store) if len(df) else ("", [])
+    c = _Context(store, df, problems(df), fig_dir, max_figures, thesis_md, orderings)
+    head = [f"# cablebench report: `{Path(run_dir).name}`\n",
+            f"{len(df)} runs in `{run_dir}` (table `runs.csv`, per-step traces in `traces/`); generated "
+            f"{time.strftime('%Y-%m-%d %H:%M:%S')}.\n"]
+    summary = section_summary(c)
+    details = [f(c) for f in DETAIL_SECTIONS]
+    text = "\n".join(head + [summary, contents([summary] + details)] + details)
+    return atomic_write(out / "report.md", text + "\n")

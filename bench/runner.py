@@ -119,6 +119,63 @@ class _Deadline:
         return self._ctl(k, x)
 
 
+STEP_REPORT_INTERVAL = 0.25  # s: a running run reports its step at most this often
+
+
+class _Steps:
+    """A controller proxy that reports the step it is asked for to ``sink(k, total)``, at
+    most every ``STEP_REPORT_INTERVAL`` s (one clock read per step otherwise: nothing a run
+    can measure)."""
+
+    def __init__(self, controller, total: int, sink: Callable[[int, int], None]) -> None:
+        self._ctl, self._total, self._sink, self._next = controller, total, sink, 0.0
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._ctl, name)
+
+    def __call__(self, k: int, x):
+        now = time.monotonic()
+        if now >= self._next:
+            self._next = now + STEP_REPORT_INTERVAL
+            try:
+                self._sink(k, self._total)
+            except Exception:  # progress is informative, never a run's failure
+                pass
+        return self._ctl(k, x)
+
+
+class _StepSink:
+    """Where runs of this process report their steps: None (nobody listens), a file the
+    sweeping process polls (a worker process: ``step_file``), or a callback (in-process runs)."""
+
+    def __init__(self) -> None:
+        self.sink: Callable[[int, int], None] | None = None
+
+    def to_file(self, path: str) -> None:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o600)
+        self.sink = lambda k, n: os.pwrite(fd, f"{k} {n}".ljust(32).encode(), 0)
+
+
+_STEPS = _StepSink()
+
+
+def step_file(pid: int) -> str:
+    """The file worker ``pid`` writes "k K" to while a run is at step k of K."""
+    import tempfile
+
+    return os.path.join(tempfile.gettempdir(), f"cablebench-steps-{pid}")
+
+
+def read_step(pid: int) -> tuple[int, int] | None:
+    """(k, K) from worker ``pid``'s step file, or None (no run reported yet)."""
+    try:
+        with open(step_file(pid), "rb") as f:
+            k, n = f.read(32).split()[:2]
+        return int(k), int(n)
+    except (OSError, ValueError):
+        return None
+
+
 def hard_deadline(limit: float | None) -> float | None:
     """Seconds after which a worker busy with a run of time limit ``limit`` is killed."""
     return None if limit is None else float(limit) + max(HARD_GRACE, 0.2 * float(limit))
@@ -208,11 +265,23 @@ def perturb_initial_state(inst, seed: int) -> None:
     inst.x0 = x0  # a cached_property: assigning replaces the cached value
 
 
-def trace_arrays(trace) -> dict[str, np.ndarray]:
-    """A Trace as plain arrays for the store's .npz (no pickles)."""
+def trace_arrays(trace, system=None) -> dict[str, np.ndarray]:
+    """A Trace as plain arrays for the store's .npz (no pickles; ``bench.schema.TRACE``), with
+    the state and input names and units of ``system`` (default: the scenario's plant)."""
+    from bench.schema import input_units, state_units
+
+    if system is None:
+        from problems.scenarios import get_scenario
+        from problems.systems import make_system
+
+        system = make_system(get_scenario(trace.scenario).system)
     out = {"t": trace.t, "x": trace.x, "x_ref": trace.x_ref, "u_cmd": trace.u_cmd,
            "u_applied": trace.u_applied, "controller_time": trace.controller_time,
-           "solve_status": np.asarray(trace.solve_status, dtype=str), "n_solves": trace.n_solves}
+           "solve_status": np.asarray(trace.solve_status, dtype=str), "n_solves": trace.n_solves,
+           "x_names": np.asarray(system.state_names, dtype=str),
+           "x_units": np.asarray(state_units(system.state_names), dtype=str),
+           "u_names": np.asarray(system.input_names, dtype=str),
+           "u_units": np.asarray(input_units(system.input_names), dtype=str)}
     for f, v in trace.solves.items():
         out[f"solve_{f}"] = np.asarray(v, dtype=float)
     for f, v in trace.step_info.items():
@@ -276,6 +345,8 @@ def execute_run(spec: RunSpec | dict, *, time_limit: float | None = None,
         row["horizon"] = ctl.horizon  # the horizon the controller used (None: it has none)
         try:
             runner = ctl if time_limit is None else _Deadline(ctl, c0 + time_limit, time_limit)
+            if _STEPS.sink is not None:  # the sweep shows this run's step k of K
+                runner = _Steps(runner, planned_steps(spec) or 0, _STEPS.sink)
             tr = simulate(inst, runner, substeps=spec.substeps, n_steps=spec.n_steps)
         finally:
             try:
@@ -401,20 +472,54 @@ def run_sweep(specs: list[RunSpec], out: str | os.PathLike | Store, *, executor:
 
 
 def _progress(total: int, done: int, enabled: bool):
+    """The sweep's progress bar (runs done of all, on stderr), or None."""
     if not enabled:
         return None
     from tqdm import tqdm
 
     return tqdm(total=total, initial=done, unit="run", file=sys.stderr, dynamic_ncols=True,
-                desc="cablebench", leave=True)
+                desc="cablebench", leave=True, mininterval=STEP_REPORT_INTERVAL)
+
+
+def _run_name(spec_or_row) -> str:
+    get = spec_or_row.get if isinstance(spec_or_row, dict) else lambda k: getattr(spec_or_row, k, None)
+    backend = get("backend") or get("backend_requested") or ""
+    return " ".join(str(v) for v in (get("scenario"), get("controller"), backend) if v)
+
+
+def _show_steps(bar, running: list) -> None:
+    """Postfix of the bar while runs are busy: each one's name and step k/K (``running``:
+    (spec, (k, K) or None) pairs; K = 0: unknown)."""
+    if bar is None or not running:
+        return
+    parts = []
+    for spec, step in running:
+        where = "" if step is None else f" step {step[0]}/{step[1]}" if step[1] else f" step {step[0]}"
+        parts.append(_run_name(spec) + where)
+    text = "; ".join(parts)[:90]
+    if text != getattr(bar, "_cablebench_postfix", None):
+        bar._cablebench_postfix = text
+        bar.set_postfix_str(text)  # callers update at most a few times a second
 
 
 def _tick(bar, row: dict) -> None:
+    """One run done: the bar counts it and shows how it ended."""
     if bar is None:
         return
-    bar.set_postfix_str(f"{row.get('scenario')} {row.get('controller')} {row.get('backend') or ''} "
-                        f"-> {row.get('status')}"[:70])
+    wall = row.get("wall_time")
+    took = f" in {_duration(wall)}" if isinstance(wall, (int, float)) and math.isfinite(wall) else ""
+    bar._cablebench_postfix = None
+    bar.set_postfix_str(f"{_run_name(row)} -> {row.get('status')}{took}"[:90], refresh=False)
     bar.update(1)
+
+
+def _duration(seconds: float) -> str:
+    """Seconds in a human unit: 850 ms, 12.3 s, 4 min 5 s."""
+    if seconds < 1:
+        return f"{1e3 * seconds:.0f} ms"
+    if seconds < 60:
+        return f"{seconds:.1f} s"
+    return f"{int(seconds // 60)} min {seconds % 60:.0f} s"
 
 
 class _Breaker:
@@ -443,16 +548,20 @@ def _record(store, bar, row, trace=None) -> None:
 
 
 def _run_serial(todo, store, run_fn, time_limit, keep_traces, bar) -> None:
-    for spec in todo:
-        skipped = store.breaker.skip(spec)
-        if skipped is not None:
-            _record(store, bar, skipped)
-            continue
-        try:
-            res = run_fn(spec, time_limit=time_limit, keep_trace=keep_traces)
-        except Exception as exc:  # a run function that raises (execute_run never does)
-            res = {"row": failed_row(spec, "error", f"{type(exc).__name__}: {exc}"), "trace": None}
-        _record(store, bar, res["row"], res.get("trace"))
+    try:
+        for spec in todo:
+            _STEPS.sink = None if bar is None else (lambda k, n, spec=spec: _show_steps(bar, [(spec, (k, n))]))
+            skipped = store.breaker.skip(spec)
+            if skipped is not None:
+                _record(store, bar, skipped)
+                continue
+            try:
+                res = run_fn(spec, time_limit=time_limit, keep_trace=keep_traces)
+            except Exception as exc:  # a run function that raises (execute_run never does)
+                res = {"row": failed_row(spec, "error", f"{type(exc).__name__}: {exc}"), "trace": None}
+            _record(store, bar, res["row"], res.get("trace"))
+    finally:
+        _STEPS.sink = None
 
 
 # ---- worker processes ---------------------------------------------------------------------
@@ -493,6 +602,7 @@ def _serve(proto_in, proto_out) -> None:
     """A worker's loop: load the plugins, say "ready", then (run_fn, spec, limit, keep) ->
     result until told to stop. A plugin that fails to load ends the worker (see _Slot)."""
     load_plugins()
+    _STEPS.to_file(step_file(os.getpid()))
     _send(proto_out, "ready")
     while True:
         try:
@@ -765,6 +875,10 @@ class _Slot:
 
     def begin(self, spec: RunSpec, msg, watchdog: Watchdog, time_limit: float | None) -> None:
         """Hand the worker a run; a worker that is already gone shows in ``outcome``."""
+        try:  # the previous run's last step is not this one's
+            os.truncate(step_file(self.pid), 0)
+        except OSError:
+            pass
         self.spec, self.watchdog, self.time_limit = spec, watchdog, time_limit
         self.started, self.cpu0 = time.monotonic(), process_cpu_time(self.pid)
         try:
@@ -834,6 +948,10 @@ class _Slot:
 
     def kill(self) -> None:
         self.dead = True
+        try:
+            os.unlink(step_file(self.pid))
+        except OSError:
+            pass
         if self.exited() is None:
             try:
                 os.kill(self.pid, signal.SIGKILL)
@@ -884,6 +1002,7 @@ def _run_processes(todo, store, n_workers, time_limit, keep_traces, bar, run_fn=
                             run_watchdog(spec, time_limit), time_limit)
             watched = [s.stdout for s in slots if s.busy or not s.ready]
             ready = wait(watched, timeout=0.5) if watched else []
+            _show_steps(bar, [(s.spec, read_step(s.pid)) for s in slots if s.busy])
             for i, s in enumerate(slots):
                 if not s.ready:  # starting: its first message says it has loaded the plugins
                     s.check_started(s.stdout in ready)
@@ -932,29 +1051,51 @@ def _worker_environment() -> dict:
 def _run_dask(todo, store, env, workers, scheduler, time_limit, keep_traces, bar, run_fn=None) -> None:
     from dask.distributed import Client, LocalCluster, as_completed
 
+    import importlib.util
+
     cluster = None
+    dashboard = importlib.util.find_spec("bokeh") is not None  # distributed serves it with bokeh
     if scheduler:
         client = Client(scheduler, timeout=30)
-    else:
+    else:  # ":0": a free port, so that two sweeps on one machine never collide
         cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                               processes=True, dashboard_address=None)
+                               processes=True, dashboard_address=":0" if dashboard else None)
         client = Client(cluster)
+    link = client.dashboard_link if dashboard or scheduler else None
+    msg = (f"Dask {'LocalCluster' if cluster else 'scheduler ' + scheduler}: dashboard at "
+           f"{link or 'none (install bokeh>=3.1 for it)'}")
+    if bar is not None:  # above the progress bar, not inside it
+        bar.write(msg, file=sys.stderr)
+    else:
+        print(msg, file=sys.stderr, flush=True)
     try:
         try:
             worker_envs = client.run(_worker_environment)
         except Exception as exc:  # environment capture is informative, never fatal
             worker_envs = {"error": f"{type(exc).__name__}: {exc}"}
         store.write_environment(env, executor=f"dask ({scheduler or 'LocalCluster'})", workers=worker_envs)
-        by_key = {}
-        futures = []
-        for spec in todo:
-            f = client.submit(_isolated_task, run_fn, spec.to_dict(), time_limit, keep_traces,
-                              run_watchdog(spec, time_limit), key=f"cablebench-run-{spec.run_id}", pure=False)
-            by_key[f.key] = spec
-            futures.append(f)
+        queue, by_key, running = list(todo), {}, as_completed(loop=client.loop)
+
+        def submit() -> None:
+            """Keep one task per worker thread in flight; the rest wait here, so that a backend
+            that keeps timing out is skipped before its next run starts (``_Breaker``), as
+            under the other executors."""
+            threads = sum(w.get("nthreads", 1) for w in client.scheduler_info().get("workers", {}).values())
+            while queue and running.count() < max(1, threads):
+                spec = queue.pop(0)
+                skipped = store.breaker.skip(spec)
+                if skipped is not None:
+                    _record(store, bar, skipped)
+                    continue
+                f = client.submit(_isolated_task, run_fn, spec.to_dict(), time_limit, keep_traces,
+                                  run_watchdog(spec, time_limit), key=f"cablebench-run-{spec.run_id}", pure=False)
+                by_key[f.key] = spec
+                running.add(f)
+
+        submit()
         try:
-            for fut in as_completed(futures):
-                spec = by_key[fut.key]
+            for fut in running:
+                spec = by_key.pop(fut.key)
                 try:
                     res = fut.result()
                 except Exception as exc:  # KilledWorker, lost connection, a raising task
@@ -962,8 +1103,9 @@ def _run_dask(todo, store, env, workers, scheduler, time_limit, keep_traces, bar
                     res = {"row": failed_row(spec, status, f"{type(exc).__name__}: {exc}"), "trace": None}
                 _record(store, bar, res["row"], res.get("trace"))
                 fut.release()
+                submit()
         except BaseException:
-            client.cancel(futures)
+            client.cancel(list(running.futures))
             raise
     finally:
         client.close()
@@ -973,38 +1115,47 @@ def _run_dask(todo, store, env, workers, scheduler, time_limit, keep_traces, bar
 
 # ---- summary --------------------------------------------------------------------------------
 def summary_table(df, max_rows: int = 400) -> str:
-    """A plain-text table of a sweep's rows for the terminal."""
+    """A plain-text table of a sweep's rows for the terminal (``--verbose``): times in ms
+    (per step) and s (per run), blanks for what a run does not have, and only the columns
+    some row fills."""
     if df is None or not len(df):
         return "(no runs)"
     cols = [("scenario", "scenario"), ("controller", "ctrl"), ("backend", "backend"), ("settings", "prof"),
             ("horizon", "N"), ("seed", "seed"), ("status", "status"), ("n_steps", "steps"),
-            ("rmse_x", "rmse_x"), ("rmse_y", "rmse_y"), ("rmse_z", "rmse_z"), ("n_failures", "fails"),
-            ("solve_time_median", "solve_med_ms"), ("solve_time_max", "solve_max_ms"), ("wall_time", "wall_s")]
+            ("rmse_x", "rmse_x m"), ("rmse_y", "rmse_y m"), ("rmse_z", "rmse_z m"), ("n_failures", "failed"),
+            ("solve_time_median", "solve med ms"), ("solve_time_max", "solve max ms"), ("wall_time", "run s")]
     lines = []
     for _, r in df.head(max_rows).iterrows():
         cells = []
         for c, _h in cols:
             v = r.get(c, "")
-            if c.startswith("solve_time"):
-                v = "" if v is None or _nan(v) else f"{1e3 * float(v):.3f}"
+            if v is None or _nan(v):
+                v = ""
+            elif c.startswith("solve_time"):
+                v = f"{1e3 * float(v):.3g}"
             elif c.startswith("rmse"):
-                v = "" if v is None or _nan(v) else f"{float(v):.4f}"
+                v = f"{float(v):.4f}"
             elif c == "wall_time":
-                v = "" if v is None or _nan(v) else f"{float(v):.1f}"
-            elif c == "horizon":
-                v = "" if v is None or _nan(v) else str(int(v))
-            cells.append("" if v is None else str(v))
+                v = f"{float(v):.1f}"
+            elif c in ("horizon", "seed", "n_steps", "n_failures"):
+                v = str(int(float(v)))
+            cells.append(str(v))
         lines.append(cells)
-    heads = [h for _, h in cols]
+    keep = [i for i in range(len(cols)) if any(c[i] for c in lines)]
+    heads = [cols[i][1] for i in keep]
+    lines = [[c[i] for i in keep] for c in lines]
     widths = [max(len(h), *(len(c[i]) for c in lines)) for i, h in enumerate(heads)]
     fmt = "  ".join(f"{{:<{w}}}" for w in widths)
-    out = [fmt.format(*heads), fmt.format(*("-" * w for w in widths))] + [fmt.format(*c) for c in lines]
+    out = [fmt.format(*heads), fmt.format(*("-" * w for w in widths))] + [fmt.format(*c).rstrip() for c in lines]
     if len(df) > max_rows:
         out.append(f"... {len(df) - max_rows} more rows in the store")
     return "\n".join(out)
 
 
 def _nan(v) -> bool:
+    """NaN or pandas' NA (nullable columns)."""
+    if type(v).__name__ == "NAType":
+        return True
     try:
         return bool(np.isnan(float(v)))
     except (TypeError, ValueError):

@@ -3,6 +3,7 @@
 Layout of a store directory::
 
     runs.csv            the tidy table, one row per run (runs.parquet too if pyarrow is there)
+    quads.csv           per-quad metrics in long form, one row per (run, quadrotor)
     rows/<run_id>.json  the same rows, one file per run: the durable record (see below)
     traces/<run_id>.npz per-step traces of each run (compressed numpy archive)
     environment.json    machine and software of the sweep (and of each Dask worker)
@@ -14,12 +15,13 @@ sweep killed at any instant, sees either the old file or the new one, never half
 A run counts as finished once its row file exists; its trace is written before it. The
 table is a view rebuilt from the row files after every run (at most every
 ``table_interval`` seconds, and always at the end of a sweep) and on every resume, so a kill
-between two rebuilds loses nothing.
+between two rebuilds loses nothing. The tables' columns, dtypes and units are
+``bench.schema`` (documented in docs/outputs.md): the same for every system, and read back
+with the same dtypes.
 """
 from __future__ import annotations
 
 import json
-import math
 import os
 import tempfile
 import time
@@ -28,12 +30,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-# the columns every row has, in this order; others follow in first-seen order
-COLUMNS = ("run_id", "scenario", "system", "controller", "backend", "settings", "horizon", "seed",
-           "repeat", "status", "n_steps", "n_steps_planned", "n_failures", "rmse_x", "rmse_y", "rmse_z",
-           "max_state_violation", "max_input_violation", "solve_time_median", "solve_time_p95",
-           "solve_time_max", "setup_time", "overhead_median", "iterations_median", "primal_residual_max",
-           "dual_residual_max", "duality_gap_max", "cost_error_max")
+from bench import schema
+
+# columns that differ between two runs of the same spec (timings and where/when it ran)
 TIMING_COLUMNS = ("solve_time_median", "solve_time_p95", "solve_time_max", "setup_time", "overhead_median",
                   "solve_wall_median", "solve_wall_p95", "solve_wall_max",
                   "controller_time_median", "controller_time_max", "wall_time", "cpu_time", "started_at",
@@ -95,6 +94,7 @@ class Store:
     """A results directory (created on first write)."""
 
     TABLE = "runs.csv"
+    QUADS = "quads.csv"
 
     def __init__(self, root: str | os.PathLike, *, table_interval: float = 2.0) -> None:
         self.root = Path(root)
@@ -118,11 +118,13 @@ class Store:
                         continue
                     if isinstance(row, dict) and "run_id" in row:
                         rows[row["run_id"]] = row
-            elif (self.root / self.TABLE).is_file():  # a store shipped as its table alone
-                import pandas as pd
-
-                df = pd.read_csv(self.root / self.TABLE)
-                rows = {str(r["run_id"]): {k: _from_csv(v) for k, v in r.items()} for r in df.to_dict("records")}
+            elif (self.root / self.TABLE).is_file():  # a store shipped as its tables alone
+                rows = {str(r["run_id"]): r for r in schema.read_table(self.root / self.TABLE).to_dict("records")}
+                if (self.root / self.QUADS).is_file():  # back to the rows' per-quad keys
+                    for q in schema.read_table(self.root / self.QUADS, schema.QUADS).to_dict("records"):
+                        row = rows.get(str(q.pop("run_id")), {})
+                        k = int(q.pop("quad"))
+                        row.update({n.replace("_", f"{k}_", 1): v for n, v in q.items()})
             self._rows = rows
         return self._rows
 
@@ -130,17 +132,14 @@ class Store:
         return {rid for rid, r in self.rows().items() if statuses is None or r.get("status") in statuses}
 
     def table(self, reload: bool = False):
-        """The tidy table as a pandas DataFrame (one row per run)."""
-        import pandas as pd
+        """The tidy table (runs.csv) as a DataFrame, one row per run in the order the runs
+        started, with ``bench.schema.RUNS``' columns and dtypes."""
+        df = schema.runs_frame(self.rows(reload).values())
+        return df.sort_values("started_at", kind="stable").reset_index(drop=True)
 
-        rows = list(self.rows(reload).values())
-        cols = list(COLUMNS)
-        for r in rows:
-            cols += [k for k in r if k not in cols]
-        df = pd.DataFrame(rows, columns=cols)
-        if "started_at" in df and len(df):  # the order the runs were made in
-            df = df.sort_values("started_at", kind="stable").reset_index(drop=True)
-        return df
+    def quads(self, reload: bool = False):
+        """The per-quad metrics (quads.csv): one row per (run, quad), ``bench.schema.QUADS``."""
+        return schema.quads_frame(self.rows(reload).values())
 
     def load_trace(self, run_id: str) -> dict[str, np.ndarray] | None:
         p = self.traces_dir / f"{run_id}.npz"
@@ -172,7 +171,9 @@ class Store:
         """Rewrite runs.csv from rows/*.json, the source of truth: re-read from disk, so that
         several processes sweeping into one store each write the union of all their rows."""
         df = self.table(reload=True)
-        path = atomic_write(self.root / self.TABLE, lambda f: f.write(df.to_csv(index=False).encode()))
+        quads = self.quads()
+        atomic_write(self.root / self.QUADS, lambda f: f.write(schema.to_csv(quads, schema.QUADS)))
+        path = atomic_write(self.root / self.TABLE, lambda f: f.write(schema.to_csv(df)))
         try:
             import pyarrow  # noqa: F401  (optional: no heavy dependency is added for this)
         except ImportError:
@@ -202,8 +203,3 @@ class Store:
         write_json(self.root / "environment.json",
                    {"client": env, "executor": executor, "workers": workers or {}, "history": history[-20:]})
 
-
-def _from_csv(v: Any) -> Any:
-    if isinstance(v, float) and math.isnan(v):
-        return float("nan")
-    return v.item() if isinstance(v, np.generic) else v

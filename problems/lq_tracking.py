@@ -217,7 +217,14 @@ class LQTracking:
                                       N=N, **cons)
         self._qps: dict[str, ParametricQP] = {}
         self._stage: dict[str, int] = {}  # form -> step k whose matrices the QP holds
-        self._T_map = None  # the tensions and their Jacobian over the horizon (tension_rows="plan")
+        # the tensions and their Jacobian over the horizon (tension_rows="plan"): generated to C
+        # and compiled once (cached; measured 3.4 ms per step in CasADi's VM, two quads, N = 50)
+        self._T_map = None
+        if self.tension_rows == "plan":
+            from solvers.nlp.codegen import compile_functions
+
+            (T_jac,), _ = compile_functions(f"tension_jac_{s.n_quads}q", [_tension_jacobian(s)])
+            self._T_map = T_jac.map(N)
 
     # ---------------------------------------------------------------- the model
     def _linearise_along_reference(self, substeps: int) -> None:
@@ -283,8 +290,6 @@ class LQTracking:
         is exact. Written into ``self.lq`` and every compiled form (``tension_rows="plan"``)."""
         if self.tension_rows != "plan":
             raise ValueError("relinearise_tensions needs tension_rows='plan'")
-        if self._T_map is None:
-            self._T_map = _tension_jacobian(self.system).map(self.N)
         T, J = (np.asarray(a, float) for a in self._T_map(X[:-1].T, U.T))
         nT, nx = len(self._T_trim), self.nx
         J = J.reshape(nT, self.N, nx + self.nu).transpose(1, 0, 2)

@@ -79,16 +79,21 @@ LMPC_SCHEMA: dict[str, Option] = {
                          low=0.0, low_open=True),
     "isolate": Option(bool, False, "solve in a worker process (hard time limit, crash isolation)"),
     "model_substeps": Option(int, 1, "RK4 substeps of the time-varying prediction model", low=1),
-    # off by default: linearised about the trim the rows are too coarse to help far from it
-    # (measured, t5.2-spiral: at beta1 = 70 deg the linear tension 0.48 N where the plant's is
-    # -0.08 N, and the run slackens a cable at step 28 with or without them; x5-three-spiral
-    # N = 30: step 13 instead of step 2)
-    "cable_tension": Option(bool, False, "keep every cable taut: the tensions linearised about the trim >= "
+    # On by default, relinearised every step along the last plan (a reading beyond the thesis,
+    # whose plant has rigid links; the NMPC keeps its cables taut the same way): without the
+    # rows every LMPC backend slackens a cable at step 28-30 of both Table 5.2 approaches, which
+    # ends the run (problems.domain). Measured on t5.2-spiral/-eight, N = 50, 1500 steps:
+    # rows linearised once about the trim do not help (at beta1 = 70 deg the linear tension is
+    # 0.48 N where the plant's is -0.08 N; slack at step 28); relinearised ("plan") with the
+    # NMPC's floor 0.1 the run still slackens at step 41 (the linear model's prediction error on
+    # the approach); with floor 0.3 both loops complete with riccati+piqp (0 failed solves) and
+    # acados/hpipm (2 and 1).
+    "cable_tension": Option(bool, True, "keep every cable taut: the tensions (linearised, see tension_rows) >= "
                             "tension_floor x their trim value (soft rows, stages 0..N-1)"),
-    "tension_floor": Option(float, 0.1, "the tension bound as a fraction of each cable's trim tension",
+    "tension_floor": Option(float, 0.3, "the tension bound as a fraction of each cable's trim tension",
                             low=0.0),
-    "tension_rows": Option(str, "trim", "the taut-cable rows linearised once about the trim, or every step "
-                           "along the last plan from the measured state", choices=("trim", "plan")),
+    "tension_rows": Option(str, "plan", "the taut-cable rows linearised every step along the last plan "
+                           "from the measured state, or once about the trim", choices=("plan", "trim")),
     "active_tol": Option(float, 1e-4, "distance to a bound within which a constraint counts as active",
                          low=0.0, low_open=True),
 }

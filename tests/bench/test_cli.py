@@ -22,16 +22,20 @@ def _cablebench():
 def test_single_run_prints_metrics_and_thesis_values(tmp_path):
     out = tmp_path / "tmp"
     cmd = _cablebench() + ["run", "--scenario", "t4.2-three-doors", "--controller", "lqr", "--steps", "50",
-                           "--out", str(out), "--quiet"]
+                           "--out", str(out)]
     env = dict(os.environ, PYTHONPATH=str(REPO))
     r = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=180)
     assert r.returncode == 0, r.stderr
     assert "rmse_x" in r.stdout and "thesis" in r.stdout and "0.0260" in r.stdout
+    # only meaningful fields, in human units: no nan rows, no raw timestamps
+    assert "nan" not in r.stdout.lower() and "e+09" not in r.stdout and " ms" in r.stdout
+    assert "quad 1 angles" in r.stdout and "alpha1_min_deg" not in r.stdout
     df = pd.read_csv(out / "runs.csv")
     assert len(df) == 1 and df.loc[0, "status"] == "completed" and df.loc[0, "n_steps"] == 50
     assert (out / "environment.json").is_file() and len(list((out / "traces").glob("*.npz"))) == 1
-    r2 = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=180)
-    assert "0 runs made, 1 already in the store" in r2.stdout
+    r2 = subprocess.run(cmd + ["--quiet"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=180)
+    assert r2.stdout.strip().splitlines() == [r2.stdout.strip()]  # --quiet: the final line only
+    assert "0 runs made, 1 already in the store" in r2.stdout and not r2.stderr.strip()
 
 
 def test_list_report_and_errors(tmp_path, capsys):
@@ -55,3 +59,35 @@ def test_list_controllers_shows_each_declared_option(capsys):
         for key, text in describe_options(cls.options_schema or {}):
             assert f"{key}=" in out and text in out, (name, key)
     assert "a number > 0; default 1.0" in out  # pd's wn, as its schema states it
+
+
+def test_sweep_prints_a_compact_summary_and_the_table_with_verbose(tmp_path, capsys):
+    args = ["run", "--scenario", "t4.2-three-doors", "--controller", "lqr,pd", "--steps", "5",
+            "--out", str(tmp_path / "r")]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "statuses: completed 2" in out and "slowest runs:" in out and "full table: --verbose" in out
+    assert "rmse_x m" not in out  # the per-run table only with --verbose
+    assert main(args + ["--verbose"]) == 0
+    out = capsys.readouterr().out
+    assert "rmse_x m" in out and "t4.2-three-doors  lqr" in out
+    assert main(args + ["--quiet"]) == 0
+    assert capsys.readouterr().out.strip().startswith("0 runs made, 2 already in the store")
+
+
+def test_sweep_summary_lists_failing_runs_with_their_message():
+    from bench.cli import sweep_summary
+
+    df = pd.DataFrame([{"scenario": "s", "controller": "lmpc", "backend": "osqp", "status": "completed",
+                        "n_failures": 4, "failure_statuses": "optimal_unverified:4", "wall_time": 2.5},
+                       {"scenario": "s", "controller": "nmpc", "backend": "casadi/ipopt", "status": "timeout",
+                        "n_failures": 0, "message": "time limit of 10 s (CPU) reached", "wall_time": 12.0},
+                       {"scenario": "s", "controller": "lmpc", "backend": "piqp", "status": "completed",
+                        "n_failures": 0, "wall_time": 0.4}])
+    text = sweep_summary(df, Path("/x/store"))
+    lines = text.splitlines()
+    assert lines[0] == "statuses: completed 2 (1 with failed solves), timeout 1"
+    assert lines[2].split() == ["12.0", "s", "s", "nmpc", "casadi/ipopt", "(timeout)"]  # slowest first
+    assert "400 ms" in text
+    assert "timeout   s nmpc casadi/ipopt: time limit of 10 s (CPU) reached" in text
+    assert "4 failed solves (optimal_unverified:4)" in text and "cablebench report /x/store" in text

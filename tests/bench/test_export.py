@@ -2,11 +2,13 @@
 from __future__ import annotations
 
 import ast
+import os
+import subprocess
 
 import pandas as pd
 import pytest
 
-from bench.export import compare_success, export
+from bench.export import DENSE_MAX, compare_success, export
 from bench.runner import run_sweep
 from bench.suites import build_specs, problem_classes
 from solvers import load_problem, solve
@@ -56,3 +58,84 @@ def test_export_adds_one_instance_of_every_problem_class(tmp_path):
     for cname in classes:
         qp = load_problem(tmp_path / "out" / "data" / f"{by_class.loc[cname, 'name']}.npz")
         assert solve(qp, "qpsolvers/clarabel", "mid").success("mid")
+
+
+# qpbenchmark 2.7's TestSet contract, reduced to what the exported test sets rely on: the base
+# class defines four settings from the tolerances and refuses settings without a tolerance
+FAKE_QPBENCHMARK = {
+    "__init__.py": "",
+    "problem.py": '''import qpsolvers
+class Problem(qpsolvers.Problem):
+    def __init__(self, *args, name):
+        super().__init__(*args)
+        self.name = name
+    def to_dense(self):
+        import scipy.sparse as spa
+        return Problem(*(m.toarray() if spa.issparse(m) else m for m in
+                         (self.P, self.q, self.G, self.h, self.A, self.b, self.lb, self.ub)), name=self.name)
+''',
+    "tolerance.py": '''class Tolerance:
+    def __init__(self, primal, dual, gap, runtime):
+        self.primal, self.dual, self.gap, self.runtime = primal, dual, gap, runtime
+''',
+    "test_set.py": '''class TestSet:
+    def define_solver_settings(self):
+        self.solver_settings = {name: {"time_limit": self.tolerances[name].runtime}
+                                for name in ("default", "high_accuracy", "low_accuracy", "mid_accuracy")}
+    def __init__(self):
+        self.tolerances, self.solver_settings = {}, {}
+        self.define_tolerances()
+        self.define_solver_settings()
+        if set(self.tolerances) != set(self.solver_settings):
+            raise ValueError("Settings are not consistent with tolerances")
+''',
+}
+
+
+def _load_test_set(out, fname, monkeypatch, tmp_path):
+    import importlib
+    import sys
+
+    fake = tmp_path / "fake" / "qpbenchmark"
+    fake.mkdir(parents=True)
+    for name, text in FAKE_QPBENCHMARK.items():
+        (fake / name).write_text(text)
+    monkeypatch.syspath_prepend(str(fake.parent))
+    monkeypatch.syspath_prepend(str(out))
+    for m in [m for m in sys.modules if m.startswith("qpbenchmark") or m.startswith("cablebench_qp")]:
+        monkeypatch.delitem(sys.modules, m)
+    module = importlib.import_module(fname[:-3])
+    return getattr(module, fname[:-3].title().replace("_", ""))()
+
+
+def test_test_sets_define_the_one_exported_settings_and_a_results_dir(tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    (out / "data").mkdir(parents=True)
+    (out / "data" / "stale.npz").write_bytes(b"an earlier export's")
+    summary = export(out, scenario=["t4.3-eight"], controller=["lmpc"], backend=["piqp"], n_steps=2, every=1,
+                     per_run=1, profile="mid")
+    assert not (out / "data" / "stale.npz").exists() and (out / "results").is_dir()
+    assert "--results-path results/cablebench_qp_dense.csv run --author you" in summary
+    sizes = pd.read_csv(out / "manifest.csv").set_index("name")["n"]
+    for fname, dense in (("cablebench_qp.py", False), ("cablebench_qp_dense.py", True)):
+        ts = _load_test_set(out, fname, monkeypatch, tmp_path / fname)
+        # qpbenchmark's report covers every settings a test set defines: only the exported one
+        assert set(ts.solver_settings) == set(ts.tolerances) == {"mid_accuracy"}
+        assert ts.tolerances["mid_accuracy"].primal == 1e-6 and ts.sparse_only is not dense
+        names = [p.name for p in ts]
+        expected = sizes[sizes <= DENSE_MAX] if dense else sizes
+        assert sorted(names) == sorted(expected.index)
+        assert f"--results-path results/{fname[:-3]}.csv run --author you" in (out / fname).read_text()
+
+
+@pytest.mark.skipif(not os.environ.get("CABLEBENCH_QPBENCHMARK"),
+                    reason="set CABLEBENCH_QPBENCHMARK to a qpbenchmark executable (README: the round trip)")
+def test_qpbenchmark_runs_the_exported_set_and_reports(tmp_path):
+    out = tmp_path / "out"
+    export(out, scenario=["t4.2-three-doors"], controller=["lqr"], n_steps=2, every=1, per_run=1,
+           classes=False)
+    cmd = [os.environ["CABLEBENCH_QPBENCHMARK"], "cablebench_qp.py", "--results-path",
+           "results/cablebench_qp.csv", "run", "--author", "test"]
+    r = subprocess.run(cmd, cwd=out, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert (out / "results" / "cablebench_qp.md").is_file() and (out / "results" / "cablebench_qp.csv").is_file()

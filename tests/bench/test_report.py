@@ -34,7 +34,10 @@ def test_report_has_tables_figures_and_failures(tiny_store):
     assert "no-such/backend" in md and "error" in md  # the failure, with its status
     assert "s = 1 ms" in md
     figs = {p.name for p in (path.parent / "fig").glob("*.png")}
-    assert {"profile_time.png", "profile_accuracy.png", "traj_t4.2-three-doors.png"} <= figs
+    assert {"profile_wall_qp.png", "profile_accuracy_qp.png", "sgm_qp.png", "traj_t4.2-three-doors.png"} <= figs
+    assert not any(f.endswith("_nlp.png") for f in figs)  # no NLP backend ran: no NLP profile
+    assert md.index("## Summary") < md.index("## Contents") < md.index("## Environment")
+    assert "[Failures](#failures)" in md and "**Best backends per controller**" in md
     assert any(f.startswith("steps_t4.3-eight-lmpc") for f in figs)
     assert "steps_single-backend-1.png" in figs  # problems run by one backend share a figure
     assert sum(f.startswith("steps_") for f in figs) == 2
@@ -84,3 +87,98 @@ def test_table_51_is_judged_by_constraints_over_the_whole_run():
     text = _constraint_verdict(sc, {"lmpc": dict(full, n_steps=100), "lqr": lqr}, "5.1", orderings)
     assert text.startswith("(constraint claim not comparable: lmpc ran shorter") and "100 of 1500" in text
     assert len(orderings) == n  # no verdict recorded
+
+
+def _run(backend, t, *, status="completed", n_failures=0, controller="lmpc", worst=None):
+    return {"scenario": "s", "controller": controller, "backend": backend, "settings": "default", "horizon": 10,
+            "status": status, "n_failures": n_failures, "n_solve_steps": 10, "n_steps": 10,
+            "solve_wall_median": t, "solve_wall_max": worst or 2 * t, "solve_time_median": t,
+            "primal_residual_max": 1e-9, "dual_residual_max": 1e-9, "duality_gap_max": 1e-9}
+
+
+def test_summary_ranks_fewest_failures_then_time_first():
+    import pandas as pd
+
+    from bench.report import best_backends
+
+    g = pd.DataFrame([_run("osqp", 1e-4, n_failures=3), _run("piqp", 3e-3), _run("riccati+piqp", 1e-3),
+                      _run("clarabel", 1e-3, worst=9e-3), _run("proxqp", 1e-5, status="timeout")])
+    ranked = [e["backend"] for e in best_backends([g])["lmpc"]["ranked"]]
+    # no failed solve before any failure (however fast); equal medians: the better worst step first
+    assert ranked == ["riccati+piqp", "clarabel", "piqp", "osqp", "proxqp"]
+
+
+def test_profiles_and_means_never_mix_qp_and_nlp_backends():
+    import pandas as pd
+
+    from bench.report import backend_kind, profile_ratios, sgm_data
+
+    assert (backend_kind("piqp"), backend_kind("riccati+piqp"), backend_kind("casadi/ipopt")) == ("qp", "lq", "nlp")
+    assert backend_kind("acados/sqp_rti+qpoases") == "nlp"  # judged by its name where not installed
+    qp = pd.DataFrame([_run("piqp", 2e-3), _run("riccati+piqp", 1e-3)])
+    nlp = pd.DataFrame([_run("casadi/ipopt", 4e-2, controller="nmpc"),
+                        _run("casadi/fatrop", 3e-2, controller="nmpc")])
+    r = profile_ratios([qp, nlp], lambda row: row["solve_wall_median"], {"qp", "lq"})
+    assert set(r) == {"piqp", "riccati+piqp"} and r["piqp"][0] == 2.0
+    r = profile_ratios([qp, nlp], lambda row: row["solve_wall_median"], {"nlp"})
+    assert set(r) == {"casadi/ipopt", "casadi/fatrop"}
+    assert [e["backend"] for e in sgm_data([qp, nlp], kinds={"nlp"})] == ["casadi/fatrop", "casadi/ipopt"]
+
+
+def test_sgm_table_shows_no_time_for_a_backend_that_solved_nothing():
+    import pandas as pd
+
+    from bench.report import sgm_table
+
+    g = pd.DataFrame([_run("piqp", 2e-3), _run("osqp", 1e-3, n_failures=10)])
+    md, _ = sgm_table([g])
+    row = next(ln for ln in md.splitlines() if ln.startswith("| osqp"))
+    assert "none solved" in row and "100 %" in row
+
+
+def test_accuracy_ratios_use_a_floor_not_exact_zeros():
+    import pandas as pd
+
+    from bench.report import ACCURACY_FLOOR, accuracy, profile_ratios
+
+    a, b = _run("piqp", 1e-3), _run("clarabel", 1e-3)
+    a.update(primal_residual_max=0.0, dual_residual_max=0.0, duality_gap_max=0.0)
+    b.update(primal_residual_max=2 * ACCURACY_FLOOR, dual_residual_max=0.0, duality_gap_max=0.0)
+    assert accuracy(a) == ACCURACY_FLOOR
+    r = profile_ratios([pd.DataFrame([a, b])], accuracy)
+    assert r["piqp"][0] == 1.0 and r["clarabel"][0] == pytest.approx(2.0)
+
+
+def test_thesis_verdicts_list_each_outcome_with_its_basis():
+    from bench.report import thesis_verdicts
+
+    md = ("### Table 4.2\n\n**t4.2-a** — x\n\n| table |\n\nOrdering ...\n\n### Table 5.1\n\n**t5.1-b** — y\n\n"
+          "(constraint claim not comparable: lmpc ran shorter than the 30 s the claim covers) Measured: z.\n")
+    orderings = [{"table": "4.2", "scenario": "t4.2-a", "thesis": ["lqr", "pd"], "suite": ["pd", "lqr"],
+                  "holds": False, "basis": "full duration"},
+                 {"table": "4.3", "scenario": "t4.3-c", "thesis": ["ilqr", "lqr"], "suite": ["ilqr", "lqr"],
+                  "holds": True, "basis": "the first 2 s, common to these runs (the thesis' values cover 40 s)"}]
+    v = thesis_verdicts(md, orderings)
+    assert [o for o, _ in v] == ["holds", "does not hold", "not comparable"]
+    assert "the first 2 s of 40 s" in v[0][1] and "full duration" in v[1][1]
+    assert v[2][1] == "Table 5.1 `t5.1-b`, constraint claim: lmpc ran shorter than the 30 s the claim covers"
+
+
+def test_figures_keep_series_apart_and_axes_on_the_reference(tmp_path):
+    from bench import plots
+
+    names = [f"cvxpy/S{i}" for i in range(11)] + ["piqp", "osqp"]
+    panels = plots.panels_by_family(names, {n: n.split("/")[0] if "/" in n else "native" for n in names})
+    assert all(len(members) <= plots.PER_PANEL for _, members in panels)
+    assert [len(m) for _, m in panels] == [6, 5, 2]  # balanced chunks, one family per panel
+    ref = np.stack([np.cos(np.linspace(0, 6, 50)), np.sin(np.linspace(0, 6, 50)), np.zeros(50)], axis=1)
+    lo, hi = plots.view_box(ref)
+    diverged = np.array([[1.0, 0.0, 0.0], [1.5, 0.0, 0.0], [-37000.0, 0.0, 0.0], [-37001.0, 0.0, 0.0]])
+    cut, k = plots.clip_to_box(diverged, lo, hi)
+    assert k == 2 and len(cut) == 3  # cut where it leaves the reference's view
+    p = plots.trajectories(ref, {"lqr": diverged, "lmpc": ref}, tmp_path / "t.png", title="t",
+                           errors={"lqr": np.r_[0.0, 1.0, 3.7e4, 3.7e4], "lmpc": np.zeros(50)})
+    assert p.read_bytes()[:4] == b"\x89PNG"
+    rows = [{"name": "piqp", "value": 2.0, "success": 1.0, "problems": 3},
+            {"name": "osqp", "value": float("nan"), "success": 0.0, "problems": 3}]
+    assert plots.sgm_dots(rows, tmp_path / "s.png", title="t", xlabel="ms").is_file()

@@ -273,3 +273,37 @@ def test_a_backend_that_keeps_timing_out_is_skipped(tmp_path):
     rows = Store(tmp_path).rows()
     assert calls.count("slow") == 2 and calls.count("fast") == 4
     assert [rows[s.run_id]["status"] for s in specs if s.backend == "slow"] == ["timeout"] * 2 + ["skipped"] * 2
+
+
+def test_per_step_progress_is_throttled_and_read_back(tmp_path, monkeypatch):
+    """A running run reports its step to a small file the sweep polls, at most every
+    STEP_REPORT_INTERVAL (no clock is asserted: the interval is made long)."""
+    import bench.runner as runner
+
+    monkeypatch.setattr(runner, "STEP_REPORT_INTERVAL", 3600.0)
+    monkeypatch.setattr(runner, "step_file", lambda pid: str(tmp_path / f"steps-{pid}"))
+    seen = []
+    ctl = runner._Steps(lambda k, x: k, 50, lambda k, n: seen.append((k, n)))
+    assert [ctl(k, None) for k in range(5)] == list(range(5))
+    assert seen == [(0, 50)]  # one report in the interval, the controller called every step
+    sink = runner._StepSink()
+    sink.to_file(runner.step_file(123))
+    sink.sink(7, 50)
+    sink.sink(12, 50)  # overwrites in place
+    assert runner.read_step(123) == (12, 50)
+    assert runner.read_step(456) is None
+
+
+def test_progress_bar_shows_the_running_step():
+    import bench.runner as runner
+    from bench.suites import RunSpec
+
+    class Bar:
+        postfix = None
+
+        def set_postfix_str(self, text, refresh=True):
+            self.postfix = text
+
+    bar = Bar()
+    runner._show_steps(bar, [(RunSpec("t5.1-spiral", "lmpc", backend="piqp"), (37, 50))])
+    assert bar.postfix == "t5.1-spiral lmpc piqp step 37/50"

@@ -64,7 +64,7 @@ def test_rows_are_the_record_and_the_table_a_view(tmp_path):
     st.add(_row("b22", extra_metric=3.0))
     df = pd.read_csv(tmp_path / "runs.csv")
     assert list(df["run_id"]) == ["a1", "b22"]
-    assert "extra_metric" in df.columns  # union of columns across rows
+    assert "extra_metric" in df.columns  # a key the schema does not know follows its columns, kept
     # a reader in another process sees the same rows; the table can be rebuilt from them
     (tmp_path / "runs.csv").write_text("run_id,scen")  # even a damaged table is only a view
     again = Store(tmp_path)

@@ -66,13 +66,13 @@ def test_three_quad_cable_bands_are_centred_on_the_computed_trim():
     np.testing.assert_allclose(inst.x0[0:6:2], 0.0)
 
 
-def _three_quad_lmpc(with_bands: bool, n_steps: int, domain: Domain = RIGID_LINKS):
+def _three_quad_lmpc(with_bands: bool, n_steps: int, domain: Domain = RIGID_LINKS, **options):
     sc = get_scenario("x5-three-spiral")
     if not with_bands:
         sc = dataclasses.replace(sc, state_bounds={k: v for k, v in sc.state_bounds.items()
                                                    if not k.startswith(("alpha", "beta"))})
     inst = sc.build()
-    ctl = make_controller("lmpc", inst, backend="piqp", N=30)
+    ctl = make_controller("lmpc", inst, backend="piqp", N=30, **options)
     try:
         trace = simulate(inst, ctl, n_steps=n_steps, domain=domain)
     finally:
@@ -88,10 +88,13 @@ def test_three_quad_lmpc_from_the_origin_stays_where_its_model_holds():
     """With the cable bands the LMPC's one-step prediction stays accurate on the approach
     from (0, 0, 0); without them cable 1 swings down to the payload's horizontal plane within
     the same 40 steps, where the model itself ends.
-    Judged on the rigid-link plant: the LMPC knows no cable tension, and on the taut-cable
-    domain its plan slackens cable 1 at step 2 (measured: 8 of 40 steps below zero, down to
-    -0.65 N), which ends the run there."""
-    inst, ctl, trace, err = _three_quad_lmpc(True, 40)
+    Judged on the rigid-link plant. The thesis' LMPC (``cable_tension=False``) knows no cable
+    tension, and on the taut-cable domain its plan slackens cable 1 at step 2 (measured: 8 of
+    40 steps below zero, down to -0.65 N), which ends the run there; with the suite's default
+    taut-cable rows (relinearised along the plan) every tension stays positive and the same
+    run completes on the taut-cable domain."""
+    thesis = {"cable_tension": False}
+    inst, ctl, trace, err = _three_quad_lmpc(True, 40, **thesis)
     m = run_metrics(inst, trace)
     assert trace.status == "completed" and m["n_failures"] == 0
     assert m["max_input_violation"] < 1e-9
@@ -99,10 +102,14 @@ def test_three_quad_lmpc_from_the_origin_stays_where_its_model_holds():
     assert err < 1e-2
     slack = max(i["max_slack"] for i in ctl.log)
     assert m["max_state_violation"] <= slack + err + 1e-6
-    _, _, trace_free, _ = _three_quad_lmpc(False, 40)
+    _, _, trace_free, _ = _three_quad_lmpc(False, 40, **thesis)
     # without the bands cable 1 swings down to the payload's plane (measured: step 16)
     assert trace_free.status == "diverged" and "quad 1 within 5 deg" in trace_free.message
     tensions = np.array([inst.system.tensions(x, u) for x, u in zip(trace.x, trace.u_applied)])
     assert tensions[:, 0].min() < 0  # the reason the taut-cable domain ends it
-    *_, taut, _ = _three_quad_lmpc(True, 40, domain=Domain())
+    *_, taut, _ = _three_quad_lmpc(True, 40, domain=Domain(), **thesis)
     assert taut.status == "diverged" and "cable 1 slack" in taut.message
+    *_, kept, _ = _three_quad_lmpc(True, 40, domain=Domain())  # the default: taut-cable rows
+    assert kept.status == "completed", kept.message
+    tensions = np.array([inst.system.tensions(x, u) for x, u in zip(kept.x, kept.u_applied)])
+    assert tensions.min() > 0

@@ -216,3 +216,33 @@ def test_cable_tension_rows_are_the_linearised_tensions(disturbed):
     X0, U0 = plain.unpack(_solve(plain.problem(0, x)).x, x=x)
     T_free = T0 + (X0[:-1] - xt) @ Tx.T + (U0 - ut) @ Tu.T
     assert T_free.min() < 0.9 * T0.min() - 1e-3  # the rows change the plan
+
+
+def test_relinearised_tension_rows_are_exact_at_stage_0(disturbed):
+    """``tension_rows="plan"``: rows linearised along a trajectory from the measured state.
+    At stage 0 the state is fixed and the tensions are affine in u, so the row equals the
+    tension itself for any input (PayloadSystem.tensions, the domain check's formula); at
+    later stages it is the tangent at the plan (central differences)."""
+    inst = disturbed
+    s = inst.system
+    tr = LQTracking(inst, 10, tension_floor=0.3, tension_rows="plan")
+    rng = np.random.default_rng(4)
+    xt, ut = tr.x_trim, tr.u_trim
+    X = xt + 0.05 * rng.standard_normal((11, s.nx))
+    U = ut + 0.5 * rng.standard_normal((10, s.nu))
+    tr.relinearise_tensions(X, U)
+    nT = s.n_quads
+    C, D, d = tr.lq.C[:, -nT:], tr.lq.D[:, -nT:], tr.lq.d[:, -nT:]
+    floor = 0.3 * s.tensions(xt, ut)
+    for u in (U[0], ut + rng.standard_normal(s.nu)):  # T(x_0, u) - floor = d - C dx - D du
+        lhs = d[0] - C[0] @ (X[0] - xt) - D[0] @ (u - ut)
+        np.testing.assert_allclose(lhs, s.tensions(X[0], u) - floor, rtol=1e-9, atol=1e-9)
+    k, eps = 5, 1e-6
+    e = np.zeros(s.nx)
+    e[3] = eps
+    fd = (s.tensions(X[k] + e, U[k]) - s.tensions(X[k] - e, U[k])) / (2 * eps)
+    np.testing.assert_allclose(-C[k][:, 3], fd, rtol=1e-6, atol=1e-8)
+    qp = tr.qp("sparse")  # compiled forms take the new rows
+    np.testing.assert_allclose(qp.lq.d[:, -nT:], d)
+    with pytest.raises(ValueError, match="tension_rows='plan'"):
+        LQTracking(inst, 10, tension_floor=0.3).relinearise_tensions(X, U)

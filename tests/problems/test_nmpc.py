@@ -56,8 +56,11 @@ def test_registered_backends_and_schema():
     assert "nmpc" in CONTROLLERS and "nmpc_rti" in CONTROLLERS
     nlp = solvers.available_backends("nlp")
     assert {"casadi/ipopt", "casadi/fatrop", "casadi/sqpmethod+hpipm"} <= set(nlp)
-    assert CONTROLLERS["nmpc"].supported_backends(["osqp"]) == [b for b in nlp if "sqp_rti" not in b]
-    assert CONTROLLERS["nmpc_rti"].supported_backends([]) == [b for b in nlp if "sqpmethod+" in b or "sqp_rti" in b]
+    assert CONTROLLERS["nmpc"].supported_backends(["osqp"]) == [b for b in nlp if "sqp_rti" not in b
+                                                                and not b.startswith("rti/")]
+    assert CONTROLLERS["nmpc_rti"].supported_backends([]) == [b for b in nlp if "sqpmethod+" in b or "sqp_rti" in b
+                                                              or b.startswith("rti/")]
+    assert "rti/riccati+piqp" in nlp and CONTROLLERS["nmpc_rti"].default_backend == "rti/riccati+piqp"
     with pytest.raises(ValueError, match="hessian"):
         CONTROLLERS["nmpc"].check_arguments(options={"hessian": "bfgs"})
     with pytest.raises(ValueError, match="unknown option"):

@@ -99,8 +99,12 @@ def test_registry_lists_the_nlp_family_and_opens_nlp_sessions():
     assert nlp <= set(solvers.available_backends("nlp")) and nlp <= set(solvers.available_backends("all"))
     assert not nlp & set(solvers.available_backends())  # QP callers see QP backends only
     acados = {"acados/sqp_rti", "acados/sqp_rti+qpoases", "acados/sqp", "acados/sqp+qpoases"}  # once set up
-    assert "osqp" in solvers.available_backends("all") and not set(solvers.available_backends("nlp")) - nlp - {
-        "casadi/sqpmethod+osqp", "casadi/sqpmethod+qpoases"} - acados
+    # rti/<qp or lq backend>: the RTI step through the QP/LQ families (solvers.nlp.lq_step)
+    rti = {"rti/" + b for b in solvers.available_backends() if b.split("/")[0].split("+")[0] in
+           ("riccati", "hpipm", "acados", "piqp", "clarabel", "osqp", "proxqp") and b != "riccati"}
+    assert "rti/riccati+piqp" in rti
+    assert "osqp" in solvers.available_backends("all") and set(solvers.available_backends("nlp")) - nlp - {
+        "casadi/sqpmethod+osqp", "casadi/sqpmethod+qpoases"} - acados == rti
     assert solvers.registry.is_nlp("casadi/ipopt") and not solvers.registry.is_nlp("osqp")
     with solvers.open_session("casadi/sqpmethod+piqp", "mid", options={"max_iter": 20}) as s:
         assert isinstance(s, NLPSession) and s.backend.iteration_limit == 20

@@ -1,0 +1,28 @@
+"""A thesis row filled by the controller's declared stand-in (``Controller.table_stand_in``):
+the default suite runs nmpc_rti in nmpc's Table 5.2 rows; the report names it."""
+from __future__ import annotations
+
+import pandas as pd
+
+from bench.report import table_run
+
+
+def _row(controller, n_steps, status, backend=""):
+    return {"scenario": "t5.2-spiral", "controller": controller, "backend": backend, "seed": 0, "repeat": 0,
+            "settings": "default", "n_steps": n_steps, "status": status, "run_id": f"{controller}{n_steps}"}
+
+
+def test_the_stand_in_fills_a_row_its_controller_did_not_cover():
+    df = pd.DataFrame([_row("nmpc", 6, "timeout", "casadi/ipopt"), _row("nmpc_rti", 1500, "completed", "rti/riccati+piqp"),
+                       _row("lmpc", 30, "diverged", "riccati+piqp")])
+    r, ran = table_run(df, "t5.2-spiral", "nmpc")
+    assert ran == "nmpc_rti" and r["n_steps"] == 1500
+    r, ran = table_run(df, "t5.2-spiral", "lmpc")  # no stand-in declared: its own run, even a failed one
+    assert ran == "lmpc" and r["status"] == "diverged"
+
+
+def test_the_controllers_own_full_run_comes_first():
+    df = pd.DataFrame([_row("nmpc", 1500, "completed", "casadi/ipopt"), _row("nmpc_rti", 1500, "completed")])
+    assert table_run(df, "t5.2-spiral", "nmpc")[1] == "nmpc"
+    assert table_run(pd.DataFrame([_row("nmpc_rti", 1500, "completed")]), "t5.2-spiral", "nmpc")[1] == "nmpc_rti"
+    assert table_run(pd.DataFrame([_row("lmpc", 1, "error")]), "t5.2-spiral", "nmpc") == (None, "nmpc")
