@@ -94,6 +94,8 @@ class Controller(ABC):
 
     def __init__(self, inst: ScenarioInstance, *, backend: str | None = None,
                  settings: str = "default", horizon: int | None = None, **options: Any) -> None:
+        # the scenario's option defaults for this controller (Scenario.controller_options)
+        options = {**getattr(inst.scenario, "controller_options", {}).get(self.name, {}), **options}
         horizon, self.options = self.check_arguments(backend=backend, settings=settings, horizon=horizon,
                                                      options=options)
         self.inst = inst

@@ -79,16 +79,16 @@ LMPC_SCHEMA: dict[str, Option] = {
                          low=0.0, low_open=True),
     "isolate": Option(bool, False, "solve in a worker process (hard time limit, crash isolation)"),
     "model_substeps": Option(int, 1, "RK4 substeps of the time-varying prediction model", low=1),
-    # On by default, relinearised every step along the last plan (a reading beyond the thesis,
-    # whose plant has rigid links; the NMPC keeps its cables taut the same way): without the
-    # rows every LMPC backend slackens a cable at step 28-30 of both Table 5.2 approaches, which
-    # ends the run (problems.domain). Measured on t5.2-spiral/-eight, N = 50, 1500 steps:
-    # rows linearised once about the trim do not help (at beta1 = 70 deg the linear tension is
-    # 0.48 N where the plant's is -0.08 N; slack at step 28); relinearised ("plan") with the
-    # NMPC's floor 0.1 the run still slackens at step 41 (the linear model's prediction error on
-    # the approach); with floor 0.3 both loops complete with riccati+piqp (0 failed solves) and
-    # acados/hpipm (2 and 1).
-    "cable_tension": Option(bool, True, "keep every cable taut: the tensions (linearised, see tension_rows) >= "
+    # Off by default (the thesis' LMPC; its plant has rigid links); Table 5.2's scenarios turn
+    # them on (Scenario.controller_options, problems/scenarios/ch5.py), as the NMPC keeps its
+    # cables taut: without them every LMPC backend slackens a cable at step 28-30 of both
+    # Table 5.2 approaches, which ends the run (problems.domain). Measured on t5.2-spiral/-eight,
+    # N = 50, 1500 steps: rows linearised once about the trim ("trim") do not help (at beta1 =
+    # 70 deg the linear tension is 0.48 N where the plant's is -0.08 N; slack at step 28);
+    # relinearised along the last plan ("plan") with the NMPC's floor 0.1 the run still
+    # slackens at step 41 (the linear model's prediction error on the approach); with floor 0.3
+    # both loops complete with riccati+piqp (0 failed solves) and acados/hpipm (2 and 1).
+    "cable_tension": Option(bool, False, "keep every cable taut: the tensions (linearised, see tension_rows) >= "
                             "tension_floor x their trim value (soft rows, stages 0..N-1)"),
     "tension_floor": Option(float, 0.3, "the tension bound as a fraction of each cable's trim tension",
                             low=0.0),

@@ -101,6 +101,9 @@ class Scenario:
     # the plant's parameters where they differ from the controllers' model (PayloadSystem
     # keywords, e.g. {"payload_mass": 0.24}): a model mismatch the controllers do not know
     plant_params: dict = field(default_factory=dict)
+    # controller -> option defaults on this scenario (a reading of the thesis' setting, written
+    # beside the scenario); options given to the controller override them
+    controller_options: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for w in self.rmse_windows:

@@ -113,6 +113,13 @@ THRUST_DISTURBANCE = Disturbance("thrust", 1.5, start=20.0, quad=None)  # L1233,
 # the disturbed part (our choice of windows: 10 s settles the approach in every run measured)
 T52_WINDOWS = (("converged", 10.0, 20.0), ("disturbed", 20.0, 30.0))
 T52_PLANT = {"payload_mass": 0.24}  # L1144 "changes of the model parameters", our reading
+# Table 5.2's LMPC keeps its cables taut as the NMPC does (a reading beyond the thesis, whose
+# plant has rigid links): from the far start, with the heavier payload, every LMPC without the
+# rows slackens a cable at step 28-30 and leaves the model's domain; the rows, relinearised
+# along the last plan with a floor of 0.3 x the trim tension, keep both loops taut for 1500
+# steps (measured; problems/controllers/lmpc.py has the alternatives that failed). The same
+# for both controllers of the table: the NMPC's tension rows are on by default.
+T52_CONTROLLER_OPTIONS = {"lmpc": {"cable_tension": True, "tension_rows": "plan", "tension_floor": 0.3}}
 
 _COMMON = dict(system="two-single", cable_angles_deg=CABLES, duration=30.0, Q=Q_TWO, R=R_TWO,
                horizon=50)
@@ -140,7 +147,7 @@ register(Scenario(
     reference="spiral", start=(-1.0, 1.5, 0.0), state_bounds=BOUNDS_T52,
     disturbances=(THRUST_DISTURBANCE,), controllers=("nmpc", "lmpc"), table="5.2",
     thesis={"nmpc": (0.0052, 0.0032, 0.00152), "lmpc": (0.0054, 0.0042, 0.00331)},
-    rmse_windows=T52_WINDOWS, plant_params=T52_PLANT,
+    rmse_windows=T52_WINDOWS, plant_params=T52_PLANT, controller_options=T52_CONTROLLER_OPTIONS,
     **_COMMON,
 ))
 register(Scenario(
@@ -150,7 +157,7 @@ register(Scenario(
     reference="eight", start=(-1.0, 1.5, 0.0), state_bounds=BOUNDS_T52,
     disturbances=(THRUST_DISTURBANCE,), controllers=("nmpc", "lmpc"), table="5.2",
     thesis={"nmpc": (0.00125, 0.00172, 0.00241), "lmpc": (0.0024, 0.0073, 0.0027)},
-    rmse_windows=T52_WINDOWS, plant_params=T52_PLANT,
+    rmse_windows=T52_WINDOWS, plant_params=T52_PLANT, controller_options=T52_CONTROLLER_OPTIONS,
     **_COMMON,
 ))
 for _name in ("t5.2-spiral", "t5.2-eight"):  # the same without the model mismatch (no table)

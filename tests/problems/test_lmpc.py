@@ -44,8 +44,7 @@ def test_inactive_constraints_lmpc_equals_riccati_solution():
         steps += 1
     assert steps == 15
     if "riccati" in solvers.available_backends():  # the structure-exploiting backend itself
-        ric = make_controller("lmpc", inst, backend="riccati", input_limits=False, state_bounds=False,
-                              cable_tension=False)
+        ric = make_controller("lmpc", inst, backend="riccati", input_limits=False, state_bounds=False)
         out = ric(0, inst.x0)
         assert out.info["fallback"] == ""
         np.testing.assert_allclose(out.u, ctl.ocp.solve_riccati(0, inst.x0)[1][0], atol=1e-8)
@@ -78,10 +77,6 @@ FAILS: dict[str, tuple[str, str]] = {
     "cvxpy/QPALM": ("optimal", "gap 1.1e-03"),
     "qpsolvers/qpalm": ("optimal", "gap 1.1e-03"),
     "casadi/qrqp": ("inaccurate", "SOLVER_RET_UNKNOWN: failed to calculate search direction"),
-    # with the taut-cable rows (the LMPC's default since they are relinearised along the plan)
-    "cvxpy/OSQP": ("max_iter", "dual 2.1e-03, gap 1.2e-04"),
-    "casadi/hpipm": ("optimal", "gap 3.5e-06"),
-    "casadi/proxqp": ("optimal", "gap 1.4e-06"),
 }
 
 class NotCertified(AssertionError):
@@ -226,7 +221,7 @@ def test_ltv_mpc_along_a_hover_reference_matches_lmpc():
     inst = get_scenario("t5.1-eight").build()
     traces = {}
     for name in ("ltv_mpc", "lmpc"):
-        ctl = make_controller(name, inst, backend="osqp", settings="mid", N=40, cable_tension=False)
+        ctl = make_controller(name, inst, backend="osqp", settings="mid", N=40)
         traces[name] = simulate(inst, ctl, n_steps=40)
         m = run_metrics(inst, traces[name])
         assert traces[name].status == "completed" and m["n_failures"] == 0
