@@ -29,9 +29,10 @@ Definitions used below (also printed in the report):
 from __future__ import annotations
 
 import math
+import os
 import re
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -349,6 +350,9 @@ def _ordering(sc, canon: dict, store: Store | None, table: str, orderings: list)
         return _constraint_verdict(sc, canon, table, orderings)
     th_mean = {c: float(np.mean(v)) for c, v in sc.thesis.items()}
     cands = {c: r for c, r in canon.items() if c in th_mean}
+    if len(th_mean) < 2:
+        return ("(ordering not comparable: the thesis prints no RMSE for this scenario"
+                + (f", only for {', '.join(th_mean)})" if th_mean else ")"))
     if len(cands) < 2:
         return "(ordering not comparable: fewer than two of the thesis' controllers were run)"
     n_full = int(round(sc.duration / sc.dt))
@@ -740,7 +744,9 @@ def _failed_line(status: str, rows) -> str:
 # ---- the sections ---------------------------------------------------------------------------
 @dataclass
 class _Context:
-    """What the sections of one report share."""
+    """What the sections of one report share; ``draw`` renders its figures (in worker
+    processes when ``pool`` is set: rendering is most of a report's time, 34 s of a default
+    run's 38 s measured serially)."""
 
     store: Store
     df: Any
@@ -749,6 +755,22 @@ class _Context:
     max_figures: int
     thesis_md: str
     orderings: list[dict]
+    pool: Any = None
+    pending: list = field(default_factory=list)
+
+    def draw(self, plot, *args, **kw) -> Path:
+        """``plot(*args, **kw)`` (a ``bench.plots`` function taking the figure's path, a
+        ``Path`` argument); returns that path at once, the figure written by ``finish``."""
+        if self.pool is None:
+            return plot(*args, **kw)
+        self.pending.append(self.pool.submit(plot, *args, **kw))
+        return next(a for a in (*args, *kw.values()) if isinstance(a, Path))
+
+    def finish(self) -> None:
+        """Wait for every figure; the first failure is raised (no report without its figures)."""
+        for f in self.pending:
+            f.result()
+        self.pending.clear()
 
 
 def section_summary(c: _Context) -> str:
@@ -889,7 +911,7 @@ def section_profiles(c: _Context) -> str:
         table, _ = sgm_table(c.groups, kinds=kinds)
         md.append(table + "\n")
         data = sgm_data(c.groups, kinds=kinds)
-        p = plots.sgm_dots([{"name": e["backend"], "value": 1e3 * e["sgm"][1], "success": e["success"],
+        p = c.draw(plots.sgm_dots, [{"name": e["backend"], "value": 1e3 * e["sgm"][1], "success": e["success"],
                              "problems": e["problems"]} for e in data], c.fig_dir / f"sgm_{tag}.png",
                            title=f"{label}: shifted geometric mean of the median per-step wall time (s = 1 ms)",
                            xlabel="ms (log scale: equal distances are equal ratios)")
@@ -898,7 +920,7 @@ def section_profiles(c: _Context) -> str:
         for name, metric, what in PROFILE_METRICS:
             ratios = profile_ratios(c.groups, metric, kinds)
             if ratios:
-                p = plots.performance_profile(ratios, c.fig_dir / f"profile_{name}_{tag}.png", family=fam,
+                p = c.draw(plots.performance_profile, ratios, c.fig_dir / f"profile_{name}_{tag}.png", family=fam,
                                               title=f"{label} backends: performance profile of the {what} "
                                                     f"({len(gs)} problems)",
                                               xlabel=f"within this factor of the best {name}")
@@ -921,7 +943,7 @@ def section_steps(c: _Context) -> str:
         if n_fig >= c.max_figures:
             md.append(f"(further figures omitted: more than {c.max_figures})\n")
             break
-        p = plots.solve_time_steps(series, c.fig_dir / f"steps_{slug}.png", title=title, budget=0.02,
+        p = c.draw(plots.solve_time_steps, series, c.fig_dir / f"steps_{slug}.png", title=title, budget=0.02,
                                    order=order, failed=failed)
         md.append(f"### {title}\n\n![steps](fig/{p.name})\n")
         n_fig += 1
@@ -957,7 +979,7 @@ def section_trajectories(c: _Context) -> str:
             errors[label] = np.linalg.norm(tr["x"][:, 0:6:2] - tr["x_ref"][:, 0:6:2], axis=1)
         if ref is None:
             continue
-        p = plots.trajectories(ref, runs, c.fig_dir / f"traj_{_slug(name)}.png", title=name, dt=dt, errors=errors)
+        p = c.draw(plots.trajectories, ref, runs, c.fig_dir / f"traj_{_slug(name)}.png", title=name, dt=dt, errors=errors)
         md.append(f"### {name}\n\n![trajectory](fig/{p.name})\n")
         n_traj += 1
     return "\n".join(md)
@@ -997,10 +1019,12 @@ def contents(sections: list[str]) -> str:
 
 
 # ---- the report -----------------------------------------------------------------------------
-def write_report(run_dir: str | Path, out: str | Path | None = None, *, max_figures: int = 40) -> Path:
+def write_report(run_dir: str | Path, out: str | Path | None = None, *, max_figures: int = 40,
+                 workers: int | None = None) -> Path:
     """Write ``report.md`` and its figures (``fig/``) for the store at ``run_dir``: the
     summary first, a table of contents, then one detail section per function of
-    ``DETAIL_SECTIONS``."""
+    ``DETAIL_SECTIONS``. Figures render in ``workers`` processes (default: up to 2, the
+    cores there are; 1: in this process)."""
     store = Store(run_dir)
     df = store.table(reload=True)
     out = Path(out) if out else Path(run_dir) / "report"
@@ -1009,11 +1033,37 @@ def write_report(run_dir: str | Path, out: str | Path | None = None, *, max_figu
     for old in fig_dir.glob("*.png"):  # figures of an earlier report of this store
         old.unlink()
     thesis_md, orderings = thesis_tables(df, store) if len(df) else ("", [])
-    c = _Context(store, df, problems(df), fig_dir, max_figures, thesis_md, orderings)
+    n = min(2, os.cpu_count() or 1) if workers is None else int(workers)
+    pool = _figure_pool(n)
+    c = _Context(store, df, problems(df), fig_dir, max_figures, thesis_md, orderings, pool)
+    try:
+        text = _text(c, run_dir)
+        c.finish()
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+    return atomic_write(out / "report.md", text + "\n")
+
+
+def _figure_pool(n: int):
+    """A process pool of ``n`` workers for the figures (forked: they inherit the imports), or
+    None for n <= 1 or where processes cannot be forked."""
+    if n <= 1:
+        return None
+    try:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        return ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("fork"))
+    except (ValueError, OSError):
+        return None
+
+
+def _text(c: _Context, run_dir) -> str:
+    df = c.df
     head = [f"# cablebench report: `{Path(run_dir).name}`\n",
             f"{len(df)} runs in `{run_dir}` (table `runs.csv`, per-step traces in `traces/`); generated "
             f"{time.strftime('%Y-%m-%d %H:%M:%S')}.\n"]
     summary = section_summary(c)
     details = [f(c) for f in DETAIL_SECTIONS]
-    text = "\n".join(head + [summary, contents([summary] + details)] + details)
-    return atomic_write(out / "report.md", text + "\n")
+    return "\n".join(head + [summary, contents([summary] + details)] + details)

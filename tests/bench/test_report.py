@@ -49,6 +49,17 @@ def test_report_has_tables_figures_and_failures(tiny_store):
         assert (path.parent / "fig" / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_figures_in_worker_processes_give_the_same_report(tiny_store, tmp_path):
+    """The figures render in a process pool by default; in this process (workers=1) the
+    report and its figure set are the same (the text up to its timestamp line)."""
+    out, _ = tiny_store
+    pooled, serial = write_report(out, tmp_path / "pooled"), write_report(out, tmp_path / "serial", workers=1)
+    strip = lambda p: [ln for ln in p.read_text().splitlines() if "generated" not in ln]
+    assert strip(pooled) == strip(serial)
+    figs = lambda p: sorted(f.name for f in (p.parent / "fig").glob("*.png"))
+    assert figs(pooled) == figs(serial) and figs(pooled)
+
+
 def test_shifted_geomean_and_profiles():
     assert shifted_geomean([2e-3, 2e-3]) == pytest.approx(2e-3)
     # a 10 s shift would make this the arithmetic mean; 1 ms keeps the geometric character
