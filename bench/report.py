@@ -911,19 +911,19 @@ def section_profiles(c: _Context) -> str:
         table, _ = sgm_table(c.groups, kinds=kinds)
         md.append(table + "\n")
         data = sgm_data(c.groups, kinds=kinds)
-        p = c.draw(plots.sgm_dots, [{"name": e["backend"], "value": 1e3 * e["sgm"][1], "success": e["success"],
-                             "problems": e["problems"]} for e in data], c.fig_dir / f"sgm_{tag}.png",
-                           title=f"{label}: shifted geometric mean of the median per-step wall time (s = 1 ms)",
-                           xlabel="ms (log scale: equal distances are equal ratios)")
+        dots = [{"name": e["backend"], "value": 1e3 * e["sgm"][1], "success": e["success"],
+                 "problems": e["problems"]} for e in data]
+        p = c.draw(plots.sgm_dots, dots, c.fig_dir / f"sgm_{tag}.png",
+                   title=f"{label}: shifted geometric mean of the median per-step wall time (s = 1 ms)",
+                   xlabel="ms (log scale: equal distances are equal ratios)")
         md.append(f"![sgm {tag}](fig/{p.name})\n")
         fam = {b: family(b) for g in gs for b in g["backend"]}
         for name, metric, what in PROFILE_METRICS:
             ratios = profile_ratios(c.groups, metric, kinds)
             if ratios:
                 p = c.draw(plots.performance_profile, ratios, c.fig_dir / f"profile_{name}_{tag}.png", family=fam,
-                                              title=f"{label} backends: performance profile of the {what} "
-                                                    f"({len(gs)} problems)",
-                                              xlabel=f"within this factor of the best {name}")
+                           title=f"{label} backends: performance profile of the {what} ({len(gs)} problems)",
+                           xlabel=f"within this factor of the best {name}")
                 md.append(f"![profile {name} {tag}](fig/{p.name})\n")
     if not any_kind:
         md.append("No problem was run by two or more backends of one kind.\n")
@@ -944,7 +944,7 @@ def section_steps(c: _Context) -> str:
             md.append(f"(further figures omitted: more than {c.max_figures})\n")
             break
         p = c.draw(plots.solve_time_steps, series, c.fig_dir / f"steps_{slug}.png", title=title, budget=0.02,
-                                   order=order, failed=failed)
+                   order=order, failed=failed)
         md.append(f"### {title}\n\n![steps](fig/{p.name})\n")
         n_fig += 1
     if n_fig == 0:
@@ -979,7 +979,8 @@ def section_trajectories(c: _Context) -> str:
             errors[label] = np.linalg.norm(tr["x"][:, 0:6:2] - tr["x_ref"][:, 0:6:2], axis=1)
         if ref is None:
             continue
-        p = c.draw(plots.trajectories, ref, runs, c.fig_dir / f"traj_{_slug(name)}.png", title=name, dt=dt, errors=errors)
+        p = c.draw(plots.trajectories, ref, runs, c.fig_dir / f"traj_{_slug(name)}.png", title=name, dt=dt,
+                   errors=errors)
         md.append(f"### {name}\n\n![trajectory](fig/{p.name})\n")
         n_traj += 1
     return "\n".join(md)
