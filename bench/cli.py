@@ -495,7 +495,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=positive, help="worker processes (processes executor / Dask LocalCluster)")
     p.add_argument("--scheduler", help="address of an existing Dask scheduler (implies --executor dask)")
     p.add_argument("--time-limit", type=_number(0.0, strict=False),
-                   help="CPU seconds per run, overriding the suite's (default suite: 0.1 s per step + 60 s for a table run, 10 for a system run, 3 for the backend sweep; baseline: 60; "
+                   help="CPU seconds per run, overriding the suite's (default suite: 0.1 s per step + 60 s for a table run, 10 for a system run, 4.5 for the backend sweep; baseline: 60; "
                         "mpc: 0.25 s per planned step; ad-hoc runs: none); 0: no limit")
     p.add_argument("--isolate", action=argparse.BooleanOptionalAction, default=None,
                    help="serial runs in a worker process killed at the hard deadline (limit + max(2 s, limit / 5) of "

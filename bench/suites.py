@@ -49,9 +49,10 @@ DEFAULT_TIME_LIMIT = 10.0  # s per system run of the default suite (2 s of close
 TABLE_STEP_BUDGET = 0.1  # s of CPU per planned step of a default-suite table run (5 control periods) ...
 TABLE_SETUP_ALLOWANCE = 60.0  # ... plus this for its setup (a cold stage-library build takes ~20 s)
 BASELINE_TIME_LIMIT = 60.0  # s per baseline run: the two-quad NMPC (IPOPT, taut-cable rows, far start) needs ~40 s
-SHORT_TIME_LIMIT = 3.0  # s per backend-sweep run of the default suite (30 steps at N = 10): a backend
-#   slower than that averages > 5 control periods per step, setup included, and is recorded as a
-#   timeout (each one costs the sweep its whole limit: 5 s made the default run exceed 5 minutes)
+SHORT_TIME_LIMIT = 4.5  # s per backend-sweep run of the default suite (30 steps at N = 10): 1.5 s of
+#   setup and 0.1 s (5 control periods) per step; slower is recorded as a timeout. Each timeout costs
+#   the sweep its whole limit (5 s made the default run exceed 5 minutes); at 3 s casadi/ipopt, the
+#   NMPC's default, timed out at 3.07 s (measured), so the NLP comparison lost its reference solver
 SKIP_AFTER_TIMEOUTS = 2  # default suite: a backend that timed out this often is skipped for the rest
 BASELINE_DURATION = 2.0  # s, regression baseline: optimisation-based controllers, default backend
 MPC_LMPC_SCENARIO = "t5.1-spiral"  # the [mpc] study's QP backend sweep (two quads, Table 5.1)
