@@ -376,7 +376,7 @@ def _ordering(sc, canon: dict, store: Store | None, table: str, orderings: list)
 
 
 def _verdict(sc, th_mean: dict, ours: dict, basis: str, table: str, orderings: list,
-             canon: dict | None = None) -> str:
+             canon: dict | None = None, suffix: str | None = None) -> str:
     """Compare the thesis' ordering of the controllers with the suite's (mean RMSE ``ours``
     over ``basis``), record it in ``orderings`` and say whether it holds."""
     t_order, s_order = sorted(ours, key=th_mean.get), sorted(ours, key=ours.get)
@@ -386,13 +386,15 @@ def _verdict(sc, th_mean: dict, ours: dict, basis: str, table: str, orderings: l
     vals = ", ".join(f"{c} {ours[c]:.4f}" for c in s_order)
     text = (f"thesis {' < '.join(t_order)}; suite {' < '.join(s_order)} ({vals}; over {basis}) — "
             f"**{'holds' if holds else 'does not hold'}**.")
-    return text if holds or canon is None else f"{text} {_why_not(sc, canon, t_order, basis == 'full duration')}"
+    if suffix is None:  # per-axis metrics exist for the full duration and the named windows
+        suffix = "" if basis == "full duration" else None
+    return text if holds or canon is None else f"{text} {_why_not(sc, canon, t_order, suffix is not None, suffix or '')}"
 
 
-def _why_not(sc, canon: dict, t_order: list, per_axis: bool = True) -> str:
+def _why_not(sc, canon: dict, t_order: list, per_axis: bool = True, suffix: str = "") -> str:
     """What was measured where an ordering does not hold: the runs that did not complete
-    (status, step, message), then (full-duration metrics) per axis the pairs the suite
-    orders against the thesis."""
+    (status, step, message), then (stored metrics ``rmse_<axis><suffix>``: the full duration,
+    or a named window) per axis the pairs the suite orders against the thesis."""
     facts = []
     for c in t_order:
         r = canon.get(c)
@@ -405,10 +407,11 @@ def _why_not(sc, canon: dict, t_order: list, per_axis: bool = True) -> str:
             ra, rb = canon.get(a), canon.get(b)
             if ra is None or rb is None:
                 continue
-            axes = [ax for ax in "xyz" if float(_num0(ra.get(f"rmse_{ax}"))) > float(_num0(rb.get(f"rmse_{ax}")))]
+            key = lambda ax: f"rmse_{ax}{suffix}"
+            axes = [ax for ax in "xyz" if float(_num0(ra.get(key(ax)))) > float(_num0(rb.get(key(ax))))]
             if axes:
                 facts.append(f"{b} beats {a} in " + ", ".join(
-                    f"{ax} ({float(rb.get(f'rmse_{ax}')):.4f} vs {float(ra.get(f'rmse_{ax}')):.4f} m)" for ax in axes))
+                    f"{ax} ({float(rb.get(key(ax))):.4f} vs {float(ra.get(key(ax))):.4f} m)" for ax in axes))
     return ("Measured: " + "; ".join(facts) + ".") if facts else ""
 
 
@@ -421,7 +424,8 @@ def _window_ordering(sc, canon: dict, name: str, t0: float, t1: float, table: st
     if len(ours) < 2:
         return (f"(ordering over the {name} window not comparable: fewer than two runs reach {t1:g} s) "
                 + _why_not(sc, canon, [c for c in canon if c in th_mean], False))
-    return f"Over the {name} window: " + _verdict(sc, th_mean, ours, f"{t0:g}-{t1:g} s", table, orderings)
+    return f"Over the {name} window: " + _verdict(sc, th_mean, ours, f"{t0:g}-{t1:g} s", table, orderings, canon,
+                                                  suffix=f"_{name}")
 
 
 def _problem_title(g) -> str:

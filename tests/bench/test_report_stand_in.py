@@ -26,3 +26,18 @@ def test_the_controllers_own_full_run_comes_first():
     assert table_run(df, "t5.2-spiral", "nmpc")[1] == "nmpc"
     assert table_run(pd.DataFrame([_row("nmpc_rti", 1500, "completed")]), "t5.2-spiral", "nmpc")[1] == "nmpc_rti"
     assert table_run(pd.DataFrame([_row("lmpc", 1, "error")]), "t5.2-spiral", "nmpc") == (None, "nmpc")
+
+
+def test_a_window_ordering_that_does_not_hold_gives_its_measured_reason():
+    from bench.report import _window_ordering
+    from problems.scenarios import get_scenario
+
+    sc = get_scenario("t5.2-spiral")
+    canon = {"nmpc": {"status": "completed", "n_steps": 1500, **{f"rmse_{a}_disturbed": v for a, v in
+                                                                 zip("xyz", (0.0008, 0.0050, 0.0209))}},
+             "lmpc": {"status": "completed", "n_steps": 1500, **{f"rmse_{a}_disturbed": v for a, v in
+                                                                 zip("xyz", (0.0006, 0.0049, 0.0187))}}}
+    orderings = []
+    text = _window_ordering(sc, canon, "disturbed", 20.0, 30.0, "5.2", orderings)
+    assert "**does not hold**" in text and not orderings[0]["holds"]
+    assert "Measured: lmpc beats nmpc in x (0.0006 vs 0.0008 m)" in text and "z (0.0187 vs 0.0209 m)" in text
