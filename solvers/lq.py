@@ -472,6 +472,22 @@ class LQData:
     def nc(self) -> int:
         return 0 if self.d is None else self.d.shape[-1]
 
+    #: fields that, with the finite pattern of d, make a problem's layout (its values may change)
+    LAYOUT = ("u_lb", "u_ub", "x_lb", "x_ub", "soft_x", "soft_cd", "rho", "rho_quad")
+
+    def same_layout(self, other: "LQData") -> bool:
+        """Whether ``other`` has this problem's layout: sizes, move blocks, bounds, soft masks
+        and weights, and which rows exist (the finite entries of d); A, B, Q, R, C, D, the
+        row bounds' values and the parameters may differ (a time-varying sequence of one OCP)."""
+        if (self.N, self.nx, self.nu, self.nc, self.blocks) != (other.N, other.nx, other.nu, other.nc, other.blocks):
+            return False
+        for name in self.LAYOUT:
+            a, b = getattr(self, name), getattr(other, name)
+            if a is not b and ((a is None) != (b is None) or (a is not None and not np.array_equal(a, b))):
+                return False
+        a, b = self.d, other.d
+        return a is b or (a is not None and b is not None and np.array_equal(np.isfinite(a), np.isfinite(b)))
+
     def has_inequalities(self) -> bool:
         """True if any finite bound or any general row (hard or soft) is present."""
         if self.u_lb is not None or self.u_ub is not None:
@@ -1326,14 +1342,7 @@ class ParametricQP:
         pattern of d) and its matrices fit the compiled pattern; False (nothing changed)
         otherwise. How a time-varying sequence of LQ problems reuses one compiled form."""
         old = self.lq
-        if (lq.N, lq.nx, lq.nu, lq.nc, lq.blocks) != (old.N, old.nx, old.nu, old.nc, old.blocks):
-            return False
-        for name in ("u_lb", "u_ub", "x_lb", "x_ub", "soft_x", "soft_cd", "rho", "rho_quad"):
-            a, b = getattr(old, name), getattr(lq, name)
-            if a is not b and ((a is None) != (b is None) or (a is not None and not np.array_equal(a, b))):
-                return False
-        if (old.d is None) != (lq.d is None) or (old.d is not None and not np.array_equal(
-                np.isfinite(old.d), np.isfinite(lq.d))):
+        if not old.same_layout(lq):
             return False
         changed = {name: getattr(lq, name) for name in self.VALUES
                    if getattr(lq, name) is not getattr(old, name)

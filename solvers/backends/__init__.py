@@ -282,11 +282,6 @@ def _same_lq_structure(a: Any, b: Any) -> bool:
     return True
 
 
-def _same_layout(a: Any, b: Any) -> bool:
-    """Whether two LQData have the same sizes and move blocks (a sequence of one OCP)."""
-    return (a.N, a.nx, a.nu, a.nc, a.blocks) == (b.N, b.nx, b.nu, b.nc, b.blocks)
-
-
 def _parameters(lq: Any) -> dict[str, Any]:
     """The parameter values of ``lq`` as ``ParametricQP.problem`` takes them."""
     return dict(x0=lq.x0, q=lq.q, r=lq.r, c=lq.c)
@@ -404,7 +399,7 @@ class Session:
             self._compiled[form] = (lq, hit[1])
             return hit[1]
         # a second compile of one layout stores every block entry, so later values fit
-        dense = hit is not None and _same_layout(hit[0], lq)
+        dense = hit is not None and hit[0].same_layout(lq)
         hit = (lq, lq.compile(form, dense_blocks=dense))
         self._compiled[form] = hit
         return hit[1]

@@ -45,8 +45,8 @@ from .casadi_backend import _dm
 
 # LQData fields whose values (not only shapes) the compiled form holds; the rest are the
 # parameters x0, q, r, c that change every solve.
-_MATRICES = ("A", "B", "Q", "R", "C", "D", "d")  # d: the rows' bounds, its finite pattern kept
-_STRUCTURE = ("N", "u_lb", "u_ub", "x_lb", "x_ub", "soft_x", "soft_cd", "rho", "rho_quad", "blocks")
+# (the rest of the layout: ``LQData.same_layout``, the finite pattern of d included)
+_MATRICES = ("A", "B", "Q", "R", "C", "D", "d")
 
 
 @dataclass
@@ -218,8 +218,7 @@ class HpipmOcpBackend(Backend):
         taken, as native backends report it: "vectors" (only x0, q, r, c changed), "values"
         (new stage matrices, same structure: values updated in place) or "setup"."""
         old = self._lq
-        if old is not None and all(_same(getattr(old, f), getattr(lq, f)) for f in _STRUCTURE) \
-                and _same(None if old.d is None else np.isfinite(old.d), None if lq.d is None else np.isfinite(lq.d)):
+        if old is not None and (old is lq or old.same_layout(lq)):
             changed = {f: getattr(lq, f) for f in _MATRICES if not _same(getattr(old, f), getattr(lq, f))}
             if not changed:
                 self._lq = lq

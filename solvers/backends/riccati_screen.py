@@ -72,9 +72,8 @@ def _same(a: Any, b: Any) -> bool:
     return a is b or (np.shape(a) == np.shape(b) and np.array_equal(a, b))
 
 
-# LQData fields the row table's layout is built from (the factor depends on A, B, Q, R; the
-# C/D rows' values C, D, d may change within a layout: ``_Rows.set_rows``)
-_LAYOUT_FIELDS = ("N", "u_lb", "u_ub", "x_lb", "x_ub", "soft_x", "soft_cd", "rho", "rho_quad", "blocks")
+# the C/D rows' values, which may change within a layout (``LQData.same_layout``):
+# ``_Rows.set_rows`` takes them (the factor depends on A, B, Q, R)
 _ROW_VALUES = ("C", "D", "d")
 
 
@@ -231,9 +230,7 @@ class _Structure:
 
     def fits(self, lq: Any) -> bool:
         """The same layout (the C/D rows' values may differ: :meth:`same_rows`)."""
-        a, b = self.lq.d, lq.d
-        rows = (a is None) == (b is None) and (a is None or a is b or np.array_equal(np.isfinite(a), np.isfinite(b)))
-        return rows and all(_same(getattr(self.lq, f), getattr(lq, f)) for f in _LAYOUT_FIELDS)
+        return self.lq is lq or self.lq.same_layout(lq)
 
     def same_rows(self, lq: Any) -> bool:
         return all(_same(getattr(self.lq, f), getattr(lq, f)) for f in _ROW_VALUES)

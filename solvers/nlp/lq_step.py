@@ -210,8 +210,7 @@ class LQStepBackend:
         zb = np.zeros(qp.n_vars) if res.z_box is None else np.asarray(res.z_box, float)
         lam_g, lam_x = np.zeros(ocp.n_g), np.zeros(ocp.n_w)
         Y = y.reshape(N, nx)
-        for k in range(N):  # gap_k: x_{k+1} - F = 0 and the QP's x_{k+1} - A x - B u = c
-            lam_g[ocp.stages[k].gap] = Y[k]
+        lam_g[rows.gap_dst] = y  # gap_k: x_{k+1} - F = 0 and the QP's x_{k+1} - A x - B u = c
         Z = z[:rows.n_cd].reshape(N, rows.nc)
         lam_g[rows.g_dst] = rows.multipliers(Z)
         if ocp.ns:  # soft state rows: x - s <= hi (+z), x + s >= lo (-z)
@@ -247,10 +246,12 @@ class _Rows:
         self.n_cd = N * self.nc
         D_u = np.concatenate([ocp.G[gu], -ocp.G[gl]]) if len(ocp.G) else np.zeros((0, nu))
         self._D_u = np.broadcast_to(D_u, (N,) + D_u.shape)
+        self._C_u = np.zeros((N, len(gu) + len(gl), nx))
         self._d_u = np.broadcast_to(np.concatenate([ocp.g_hi[gu], -ocp.g_lo[gl]]), (N, len(gu) + len(gl)))
         self._h_lo, self._h_hi = (ocp.path.lo, ocp.path.hi) if ocp.nh else (None, None)
-        self._shape = (N, nx, nu)
-        # destinations: lam_g[g_dst] = (upper z) - (lower z) per OCP row, stage-major
+        # destinations: the gap rows (stage-major); lam_g[g_dst] = (upper z) - (lower z) per
+        # input and path row, stage-major
+        self.gap_dst = np.concatenate([st.gap for st in ocp.stages[:N]]).astype(int)
         self.g_dst = np.concatenate([np.concatenate([st.ug, st.h]) for st in ocp.stages[:N]]).astype(int)
         up = np.flatnonzero(np.isfinite(ocp.x_hi[ocp.i_soft]))
         dn = np.flatnonzero(np.isfinite(ocp.x_lo[ocp.i_soft]))
@@ -262,8 +263,7 @@ class _Rows:
     def matrices(self, Hx, Hu, h0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(C, D, d) of every stage: ``C x + D u <= d``; ``h0 = h - Hx X - Hu U`` at the
         linearisation point, so the path rows read ``h_lo <= h0 + Hx x + Hu u <= h_hi``."""
-        N, nx, nu = self._shape
-        Cs, Ds, ds = [np.zeros((N, len(self.gu) + len(self.gl), nx))], [self._D_u], [self._d_u]
+        Cs, Ds, ds = [self._C_u], [self._D_u], [self._d_u]
         if Hx is not None:
             for idx, sign, bound in ((self.hu, 1.0, self._h_hi), (self.hl, -1.0, self._h_lo)):
                 Cs.append(sign * Hx[:, idx])
