@@ -265,16 +265,11 @@ def perturb_initial_state(inst, seed: int) -> None:
     inst.x0 = x0  # a cached_property: assigning replaces the cached value
 
 
-def trace_arrays(trace, system=None) -> dict[str, np.ndarray]:
+def trace_arrays(trace, system) -> dict[str, np.ndarray]:
     """A Trace as plain arrays for the store's .npz (no pickles; ``bench.schema.TRACE``), with
-    the state and input names and units of ``system`` (default: the scenario's plant)."""
+    the state and input names and units of ``system`` (the run's plant)."""
     from bench.schema import input_units, state_units
 
-    if system is None:
-        from problems.scenarios import get_scenario
-        from problems.systems import make_system
-
-        system = make_system(get_scenario(trace.scenario).system)
     out = {"t": trace.t, "x": trace.x, "x_ref": trace.x_ref, "u_cmd": trace.u_cmd,
            "u_applied": trace.u_applied, "controller_time": trace.controller_time,
            "solve_status": np.asarray(trace.solve_status, dtype=str), "n_solves": trace.n_solves,
@@ -360,7 +355,7 @@ def execute_run(spec: RunSpec | dict, *, time_limit: float | None = None,
         row.update(_wall_stats(tr))
         row["backend"] = tr.backend or ""
         row["message_full"] = tr.message[:2000]
-        trace = trace_arrays(tr) if keep_trace else None
+        trace = trace_arrays(tr, inst.system) if keep_trace else None  # the run's system: names and units
     except Exception as exc:  # setup or metric failure: recorded, never raised
         row.update(status="error", message=f"{type(exc).__name__}: {exc}".splitlines()[0][:500],
                    message_full=traceback.format_exc(limit=6)[-2000:], n_steps=0)
