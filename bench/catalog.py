@@ -1,8 +1,13 @@
 """What the suite can run, gathered from each layer's registry for `cablebench list`."""
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
 
-def controller_details(cls) -> list[tuple[str, str]]:
+if TYPE_CHECKING:
+    from problems.controllers.base import Controller
+
+
+def controller_details(cls: type[Controller]) -> list[tuple[str, str]]:
     """(name, text) rows of what a controller class takes: its backend, horizon and the
     options of its declared schema (type, range or choices, default, help)."""
     from problems.controllers.options import describe_options

@@ -55,6 +55,8 @@ BASELINE_COLUMNS = ID_COLUMNS + EXACT + tuple(TOLERANCES) + INFO
 
 @dataclass
 class Change:
+    """One metric of one run that differs from its baseline (``allowed``: its tolerance)."""
+
     label: str
     metric: str
     old: object
@@ -62,6 +64,8 @@ class Change:
     allowed: str = ""
 
     def line(self) -> str:
+        """The change as one indented report line, with the delta and its tolerance."""
+
         def fmt(v):
             return f"{v:.6g}" if isinstance(v, float) else str(v)
 
@@ -77,6 +81,9 @@ class Change:
 
 @dataclass
 class CheckReport:
+    """The outcome of comparing a run with a baseline: regressions, improvements, the runs
+    missing on either side and those not comparable (a time limit hit)."""
+
     baseline: Path
     run_dir: Path
     n_compared: int = 0
@@ -88,6 +95,7 @@ class CheckReport:
 
     @property
     def ok(self) -> bool:
+        """Whether nothing regressed and no baseline run is missing."""
         return not self.regressions and not self.missing
 
     @property
@@ -96,6 +104,7 @@ class CheckReport:
         return 0 if self.ok else 1
 
     def text(self) -> str:
+        """The report as `cablebench check` prints it, with the fix when it failed."""
         out = [f"cablebench check: {self.run_dir} against {self.baseline}: "
                f"{self.n_compared} runs compared, {len(self.regressions)} regressions, "
                f"{len(self.missing)} missing, {len(self.new)} without baseline"]
@@ -179,6 +188,8 @@ def _run_rows(run_dir: Path) -> dict[str, dict]:
 
 
 def compare_rows(baseline: dict[str, dict], rows: dict[str, dict], report: CheckReport) -> CheckReport:
+    """Compare run rows with baseline rows (both by run_id) into ``report``: status, step count
+    and every metric of ``TOLERANCES``; returns the report."""
     for rid, old in baseline.items():
         new = rows.get(rid)
         label = _label(old)

@@ -85,6 +85,7 @@ def _blas() -> dict:
 
 
 def package_versions() -> dict[str, str]:
+    """Installed version of each package of ``PACKAGES`` (those not installed are left out)."""
     versions = {}
     for name in PACKAGES:
         try:

@@ -3,7 +3,7 @@ qpbenchmark test-set definition, so that qpbenchmark (the community's QP benchma
 the suite's own problems.
 
 How instances are obtained: the runs are replayed (a few steps each) with every solve
-captured at the solver-session layer (``solvers.backends.Session.solve``), so whatever a
+captured at the solver-session layer (``solvers.backends.add_observer``), so whatever a
 controller poses (a ``qpsolvers.Problem``, an ``LQData`` or a ``ParametricQP``) is written
 as the plain QP the backend received; every ``every``-th solve is kept, at most ``per_run``
 per run. Runs whose controllers solve no QP online (PD, LQR) contribute the LQ tracking
@@ -34,12 +34,15 @@ import copy
 import math
 import subprocess
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Iterable, Iterator
 
 import numpy as np
 
 from bench.store import Store, atomic_write
 from bench.suites import RunSpec, build_specs, lq_tracking, problem_classes
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 # variables: the dense test set skips larger problems. Dense-only solvers get no time limit from
 # qpbenchmark (quadprog has none): measured on the two-quad N = 50 LMPC QP (1950 variables),
@@ -154,15 +157,14 @@ def _to_qp(problem: Any):
 
 
 @contextlib.contextmanager
-def capture_solves(sink: list, *, every: int = 1, limit: int | None = None):
-    """Record (qp, backend, profile, result) of every ``every``-th session solve, up to ``limit``."""
-    from solvers.backends import Session
+def capture_solves(sink: list, *, every: int = 1, limit: int | None = None) -> Iterator[dict[str, int]]:
+    """Record (qp, backend, profile, result) of every ``every``-th session solve, up to ``limit``
+    (through the session layer's observer hook, ``solvers.backends.add_observer``)."""
+    from solvers.backends import add_observer
 
-    original = Session.solve
     counter = {"n": 0}
 
-    def solve(self, problem, warm_start=None, *args, **kwargs):
-        result = original(self, problem, warm_start, *args, **kwargs)
+    def observe(session, problem, result) -> None:
         i = counter["n"]
         counter["n"] += 1
         if i % every == 0 and (limit is None or len(sink) < limit):
@@ -171,15 +173,11 @@ def capture_solves(sink: list, *, every: int = 1, limit: int | None = None):
             except Exception:
                 qp = None
             if qp is not None:
-                sink.append({"qp": qp, "backend": self.name, "profile": self.profile.name, "index": i,
+                sink.append({"qp": qp, "backend": session.name, "profile": session.profile.name, "index": i,
                              "status": str(result.status), "success": bool(result.success())})
-        return result
 
-    Session.solve = solve
-    try:
+    with add_observer(observe):
         yield counter
-    finally:
-        Session.solve = original
 
 
 def _safe(s: Any) -> str:
@@ -233,7 +231,8 @@ def _tracking_from_trace(store: Store | None, spec: RunSpec, row: dict | None, *
     return out
 
 
-def export(out: str | Path, *, run_dir: str | Path | None = None, scenario=None, controller=None, backend=None,
+def export(out: str | Path, *, run_dir: str | Path | None = None, scenario: str | Iterable[str] | None = None,
+           controller: str | Iterable[str] | None = None, backend: str | Iterable[str] | None = None,
            n_steps: int = 100, every: int = 10, per_run: int = 5, max_runs: int = 20, compare: bool = False,
            profile: str = "low", qpbenchmark: str | None = None, compare_backends: list[str] | None = None,
            classes: bool = True) -> str:
@@ -329,7 +328,7 @@ def export(out: str | Path, *, run_dir: str | Path | None = None, scenario=None,
 
 
 # ---- success-rate comparison ------------------------------------------------------------------
-def suite_success(out: str | Path, *, profile: str = "low", backends: list[str] | None = None):
+def suite_success(out: str | Path, *, profile: str = "low", backends: list[str] | None = None) -> pd.DataFrame:
     """Solve every exported QP with each backend (default: the qpsolvers/* ones, which
     qpbenchmark also runs) at ``profile``; a DataFrame (problem, solver, success, status)."""
     import pandas as pd
@@ -369,7 +368,7 @@ def suite_success(out: str | Path, *, profile: str = "low", backends: list[str] 
 
 
 def run_qpbenchmark(out: str | Path, command: str, settings: str, test_set: str = "cablebench_qp.py",
-                    timeout: float = 1800):
+                    timeout: float = 1800) -> pd.DataFrame:
     """Run qpbenchmark on one exported test set; its results as a DataFrame."""
     import shlex
 

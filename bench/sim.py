@@ -58,6 +58,7 @@ class Trace:
 
     @property
     def n_steps(self) -> int:
+        """The number of control steps recorded (fewer than asked when the run ended early)."""
         return len(self.u_cmd)
 
 

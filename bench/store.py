@@ -26,11 +26,14 @@ import os
 import tempfile
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
 from bench import schema
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 # columns that differ between two runs of the same spec (timings and where/when it ran)
 TIMING_COLUMNS = ("solve_time_median", "solve_time_p95", "solve_time_max", "setup_time", "overhead_median",
@@ -79,10 +82,12 @@ def _jsonable(v: Any) -> Any:
 
 
 def write_json(path: str | os.PathLike, obj: Any) -> Path:
+    """Write ``obj`` as JSON atomically (numpy values as plain numbers and lists)."""
     return atomic_write(path, json.dumps(_jsonable(obj), indent=1, sort_keys=False, allow_nan=True) + "\n")
 
 
 def read_json(path: str | os.PathLike, default: Any = None) -> Any:
+    """The JSON document in ``path``, or ``default`` if there is no such file."""
     try:
         with open(path) as f:
             return json.load(f)
@@ -129,19 +134,21 @@ class Store:
         return self._rows
 
     def done_ids(self, statuses: set[str] | None = None) -> set[str]:
+        """The run_ids of the finished runs (with one of ``statuses``, if given)."""
         return {rid for rid, r in self.rows().items() if statuses is None or r.get("status") in statuses}
 
-    def table(self, reload: bool = False):
+    def table(self, reload: bool = False) -> pd.DataFrame:
         """The tidy table (runs.csv) as a DataFrame, one row per run in the order the runs
         started, with ``bench.schema.RUNS``' columns and dtypes."""
         df = schema.runs_frame(self.rows(reload).values())
         return df.sort_values("started_at", kind="stable").reset_index(drop=True)
 
-    def quads(self, reload: bool = False):
+    def quads(self, reload: bool = False) -> pd.DataFrame:
         """The per-quad metrics (quads.csv): one row per (run, quad), ``bench.schema.QUADS``."""
         return schema.quads_frame(self.rows(reload).values())
 
     def load_trace(self, run_id: str) -> dict[str, np.ndarray] | None:
+        """The arrays of one run's trace (traces/<run_id>.npz), or None if it has none."""
         p = self.traces_dir / f"{run_id}.npz"
         if not p.is_file():
             return None
@@ -149,9 +156,11 @@ class Store:
             return {k: z[k] for k in z.files}
 
     def environment(self) -> dict:
+        """environment.json ({} if missing): the machine and packages the sweep ran on."""
         return read_json(self.root / "environment.json", {}) or {}
 
     def specs(self) -> dict[str, dict]:
+        """run_id -> run spec (as a dict) of every run asked for, from sweep.json."""
         return (read_json(self.root / "sweep.json", {}) or {}).get("specs", {})
 
     # ---- writing -------------------------------------------------------------------------
@@ -194,6 +203,8 @@ class Store:
         write_json(self.root / "sweep.json", doc)
 
     def write_environment(self, env: dict, *, executor: str, workers: dict | None = None) -> None:
+        """Write environment.json: this sweep's client and workers, the earlier clients kept
+        as a short history (so a store filled on several machines says so)."""
         doc = self.environment()
         history = doc.get("history", [])
         if doc.get("client"):

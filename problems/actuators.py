@@ -17,8 +17,12 @@ drag torque is +z_b, rotors 2 and 4 -z_b:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from .models import PayloadSystem
 
 RPM_PER_RAD_S = 60.0 / (2.0 * np.pi)
 KF_N_PER_RPM2 = 6.11e-8  # Hummingbird, DESIGN.md (thesis prints 6.11e-10: off by 100)
@@ -55,6 +59,7 @@ class Mixer:
 
     @property
     def thrust_min(self) -> float:
+        """Smallest thrust of one rotor (N), at ``omega_min``."""
         return self.kf * (self.omega_min * RPM_PER_RAD_S) ** 2
 
     @property
@@ -65,6 +70,7 @@ class Mixer:
 
     @property
     def inverse(self) -> np.ndarray:
+        """M^-1: rotor thrusts f = M^-1 [Fz, Mx, My, Mz]."""
         return np.linalg.inv(self.matrix)
 
     def rotor_thrusts(self, u_quad: np.ndarray) -> np.ndarray:
@@ -89,10 +95,12 @@ class Actuators:
     mixers: tuple[Mixer, ...]
 
     @classmethod
-    def for_system(cls, system, **mixer_kwargs) -> "Actuators":
+    def for_system(cls, system: PayloadSystem, **mixer_kwargs: float) -> "Actuators":
+        """One mixer per quad of ``system`` (its arm length), the other constants as given."""
         return cls(tuple(Mixer(arm=q.arm, **mixer_kwargs) for q in system.quads))
 
     def saturate(self, u: np.ndarray) -> np.ndarray:
+        """The stacked input (..., 4N) the rotors can deliver (each quad saturated by its mixer)."""
         u = np.asarray(u, float)
         return np.concatenate([m.saturate(u[..., 4 * k:4 * k + 4]) for k, m in enumerate(self.mixers)], axis=-1)
 
@@ -102,6 +110,7 @@ class Actuators:
         return np.concatenate([m.rotor_thrusts(u[..., 4 * k:4 * k + 4]) for k, m in enumerate(self.mixers)], axis=-1)
 
     def rotor_speeds(self, u: np.ndarray) -> np.ndarray:
+        """(..., 4N) rotor speeds (rad/s); negative thrust maps to negative speed."""
         u = np.asarray(u, float)
         return np.concatenate([m.rotor_speeds(u[..., 4 * k:4 * k + 4]) for k, m in enumerate(self.mixers)], axis=-1)
 

@@ -42,6 +42,7 @@ class DiscreteModel:
         return self._maps[key]
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """One sampling interval from x under u held constant: F(x, u), shape (nx,)."""
         return np.asarray(self.F(x, u)).ravel()
 
     def rollout(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:

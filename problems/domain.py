@@ -24,8 +24,12 @@ leaves this domain has failed physically, whatever the numbers do next: the run 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from problems.models import PayloadSystem
 
 __all__ = ["Domain", "domain_violation"]
 
@@ -41,7 +45,7 @@ class Domain:
     bound: float = 1e3
 
 
-def domain_violation(system, x: np.ndarray, u: np.ndarray | None = None, w: np.ndarray | None = None,
+def domain_violation(system: PayloadSystem, x: np.ndarray, u: np.ndarray | None = None, w: np.ndarray | None = None,
                      ref_position: np.ndarray | None = None, domain: Domain = Domain()) -> str | None:
     """The first reason why state ``x`` (under input ``u``) is outside the model's domain,
     or None inside it. The tension check needs ``u`` (and the disturbance ``w`` if any);

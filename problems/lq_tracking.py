@@ -65,13 +65,17 @@ LQData for structure-exploiting backends), ``.unpack(z, form)`` -> absolute (X, 
 """
 from __future__ import annotations
 
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 import qpsolvers
 
 from problems.discrete import DiscreteModel
 from solvers.lq import LQData, ParametricQP, blocks_for_control_horizon, solve_riccati, tracking_lq
+
+if TYPE_CHECKING:
+    from problems.models import PayloadSystem
+    from problems.scenarios import ScenarioInstance
 
 #: Default exact-penalty weight of the soft state bounds. Measured on the chapter-5
 #: scenarios with hard bounds (N = 50, Clarabel): the state-bound multipliers of feasible
@@ -124,7 +128,7 @@ class LQTracking:
         rotor thrusts, SI units for states).
     """
 
-    def __init__(self, inst, N: int | None = None, *, time_varying: bool = False,
+    def __init__(self, inst: ScenarioInstance, N: int | None = None, *, time_varying: bool = False,
                  input_limits: bool = True, state_bounds: bool = True, soft: bool = True,
                  rho: float | np.ndarray = DEFAULT_RHO,
                  rho_quad: float | np.ndarray = DEFAULT_RHO_QUAD,
@@ -364,6 +368,7 @@ class LQTracking:
         return self.qp(form).pack(np.asarray(X) - self.x_trim, np.asarray(U) - self.u_trim)
 
     def slacks(self, z: np.ndarray, form: str = "sparse") -> np.ndarray:
+        """The slacks of the softened rows in a solution z of ``form`` (empty without soft rows)."""
         return self.qp(form).slacks(z)
 
     def shift(self, X: np.ndarray, U: np.ndarray, k: int | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -427,7 +432,8 @@ def _tension_jacobian(system):
     return ca.Function("T_jac", [x, u], [T, ca.jacobian(T, ca.vertcat(x, u))])
 
 
-def tension_linearisation(system, x_trim: np.ndarray, u_trim: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def tension_linearisation(system: PayloadSystem, x_trim: np.ndarray, u_trim: np.ndarray
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(dT/dx, dT/du, T) of the cable tensions at the trim: the taut-cable rows of the
     linear MPC (``tension_rows="trim"``)."""
     T0, J = (np.asarray(a, float) for a in _tension_jacobian(system)(x_trim, u_trim))

@@ -8,17 +8,22 @@ interval (default one; the plant integrates with four) of the Lagrangian dynamic
 RK4's variational equations and the mass-matrix solve kept out of automatic
 differentiation (:func:`solvers.nlp.model.second_order`): the two-quad Jacobian has
 33,705 SX nodes instead of 155,685 for CasADi's AD of ``RK4(solve(M, r))`` (the timings
-are in :mod:`solvers.nlp.ocp`). The values are the same function (to rounding: the LDL
+are in :mod:`solvers.nlp.derivatives`). The values are the same function (to rounding: the LDL
 factorisation instead of CasADi's QR).
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Sequence
+
 import casadi as ca
 import numpy as np
 
-from problems.models import PayloadSystem
+from problems.models import PayloadSystem, Trim
 from solvers.nlp.model import rk4, second_order
 from solvers.nlp.ocp import MultipleShootingOCP, PathConstraint, StageModel
+
+if TYPE_CHECKING:
+    from problems.scenarios import ScenarioInstance
 
 __all__ = ["linear_model", "nmpc_ocp", "prediction_model", "tension_constraint"]
 
@@ -41,9 +46,9 @@ def linear_model(system: PayloadSystem, x_eq: np.ndarray, u_eq: np.ndarray, dt: 
     return StageModel(ca.Function("F_lin", [x, u], [xn], ["x", "u"], ["xnext"]))
 
 
-def nmpc_ocp(inst, horizon: int, *, model: str = "nonlinear", substeps: int = 1, soft=True,
-             rho: float = 1e4, rho_quad: float = 0.0, state_bounds: bool = True,
-             input_constraints: bool = True, compiled: bool | str = "first-order",
+def nmpc_ocp(inst: ScenarioInstance, horizon: int, *, model: str = "nonlinear", substeps: int = 1,
+             soft: bool | Sequence[bool] = True, rho: float = 1e4, rho_quad: float = 0.0,
+             state_bounds: bool = True, input_constraints: bool = True, compiled: bool | str = "first-order",
              tension_floor: float | None = None) -> MultipleShootingOCP:
     """The NMPC's OCP for a scenario instance: its Q, R, Qf, the per-rotor thrust limits
     (``input_constraints``), its state bounds (``state_bounds``; ``soft``: exact-penalty
@@ -64,7 +69,7 @@ def nmpc_ocp(inst, horizon: int, *, model: str = "nonlinear", substeps: int = 1,
                                soft=soft, rho=rho, rho_quad=rho_quad, compiled=compiled)
 
 
-def tension_constraint(system: PayloadSystem, trim, floor: float) -> PathConstraint:
+def tension_constraint(system: PayloadSystem, trim: Trim, floor: float) -> PathConstraint:
     """Each cable's tension (``PayloadSystem.f_tensions``, no disturbance) at least ``floor``
     times its value at the trim: the taut-cable hypothesis as a path constraint."""
     if not floor >= 0:

@@ -7,7 +7,15 @@ session from :func:`open_session` that keeps the backend's setup between solves.
 result is a :class:`QPResult` with normalised status, timings and qpsolvers' residuals.
 """
 from .io import load_problem, save_problem
-from .registry import available_backends, factory, open_session, register, solve, unregister
+from .registry import (
+    available_backends,
+    check_backend,
+    factory,
+    open_session,
+    register,
+    solve,
+    unregister,
+)
 from .types import PROFILES, Profile, QPResult, Status, get_profile
 
 __all__ = [
@@ -16,6 +24,7 @@ __all__ = [
     "QPResult",
     "Status",
     "available_backends",
+    "check_backend",
     "factory",
     "get_profile",
     "load_problem",

@@ -12,6 +12,10 @@ backend still sees the same matrix object and reuses its setup. When a solve ove
 time limit the worker is killed and the result is ``time_limit``; when the worker dies (a
 segfault in a solver) the result is ``error`` with the exit code. The next solve starts a
 new worker (its start-up is not counted in any solve's time).
+
+This module depends only on the session layer below it (:mod:`solvers.backends`): what the
+forkserver preloads is an argument (``preload``), passed by :func:`solvers.registry.open_session`
+from its family table, so the registry composes isolation and nothing here imports the registry.
 """
 from __future__ import annotations
 
@@ -19,17 +23,16 @@ import copy
 import functools
 import multiprocessing as mp
 import pickle
-import signal
 import sys
 import time
 import weakref
-from typing import Any
+from typing import Any, Sequence
 
 import qpsolvers
 
-from .backends import MATRICES, RawSolution, Session, WarmStart, traits
-from .registry import FAMILIES
-from .types import Status
+from .backends import MATRICES, Factory, RawSolution, Session, WarmStart, traits
+from .exitcodes import describe_exit  # noqa: F401  (re-exported: solvers.isolation.describe_exit)
+from .types import Profile, Status
 
 START_TIMEOUT = 120.0  # s, for a worker to import its backend and report ready
 
@@ -39,12 +42,12 @@ class _Same:
 
 
 @functools.cache
-def _context() -> Any:
-    """The forkserver context, preloading this package and every importable backend."""
+def _context(preload: tuple[str, ...] = ()) -> Any:
+    """The forkserver context, preloading this module and the modules ``preload`` names (the
+    registry passes every backend family module; one that fails to import is skipped). The
+    forkserver starts once per process, so the first isolated session's list is the one used."""
     ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(
-        [__name__] + [f"{__package__}.backends.{m}" for m in FAMILIES.values()]
-    )
+    ctx.set_forkserver_preload([__name__, *preload])
     return ctx
 
 
@@ -96,14 +99,6 @@ def _stop(proc: Any, conn: Any) -> None:
     conn.close()
 
 
-def describe_exit(code: int | None) -> str:
-    if code is None:
-        return "still running"
-    if code < 0:
-        return f"exit code {code}, {signal.Signals(-code).name}"
-    return f"exit code {code}"
-
-
 class IsolatedSession(Session):
     """A :class:`Session` running its backend in a worker process (see module docstring).
 
@@ -112,7 +107,9 @@ class IsolatedSession(Session):
     A time limit is enforced with a grace of 0.1 s + 10 % for the round trip.
     """
 
-    def __init__(self, name, factory, profile, time_limit):
+    def __init__(self, name: str, factory: Factory, profile: Profile, time_limit: float | None,
+                 *, preload: Sequence[str] = ()) -> None:
+        self._preload = tuple(preload)
         try:
             self._blob = pickle.dumps((factory, name, profile, time_limit))
         except (pickle.PicklingError, AttributeError, TypeError) as exc:
@@ -130,7 +127,7 @@ class IsolatedSession(Session):
     # -- worker lifecycle ------------------------------------------------------------------
     def _open(self) -> None:
         """Start a worker and wait until its backend is built."""
-        ctx = _context()
+        ctx = _context(self._preload)
         parent, child = ctx.Pipe()
         proc = ctx.Process(target=_worker, args=(child, self._blob, list(sys.path)), daemon=True)
         t0 = time.perf_counter()
@@ -164,6 +161,7 @@ class IsolatedSession(Session):
         self._sent = {}
 
     def close(self) -> None:
+        """Stop the worker process (and its backend); the session cannot be reopened."""
         if self._proc is not None:
             self._finalizer()
         self._proc = self._conn = None

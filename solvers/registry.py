@@ -12,12 +12,18 @@ Each family module lists what works here (``backends()``); a name's family is re
 prefix, so asking for ``osqp`` never imports cvxpy nor runs CasADi's plugin probe. Test
 doubles and experiments join through :func:`register`. A factory whose ``accepts`` is
 "nlp" opens an :class:`solvers.nlp.casadi_nlp.NLPSession` instead of a QP session.
+
+:func:`check_backend` is the one place a backend name is validated (the suite's callers,
+controllers and harness use it), with the one error message. The registry sits on the
+session layer (:mod:`solvers.backends`) and composes the isolation wrapper
+(:mod:`solvers.isolation`, imported lazily, given what it needs as arguments); neither of
+them imports the registry.
 """
 from __future__ import annotations
 
 import functools
 import importlib
-from typing import Any
+from typing import Any, Iterable
 
 from .backends import Factory, Session
 from .types import Profile, QPResult, get_profile
@@ -35,6 +41,7 @@ FAMILIES: dict[str, tuple[str, ...]] = {
     "hpipm": ("solvers.backends.hpipm_ocp",),
     "acados": ("solvers.acados.backends",),
     "rti": ("solvers.nlp.lq_step",),
+    "sqp": ("solvers.nlp.lq_sqp",),
 }
 
 _registered: dict[str, Factory] = {}
@@ -82,6 +89,12 @@ def _family(prefix: str, kind: str = "qp") -> dict[str, Factory]:
     return {n: f for n, f in found.items() if _prefix(n) == prefix and _kind(f) == kind}
 
 
+def family_modules() -> tuple[str, ...]:
+    """Every module of the family table, in table order (what an isolated session's
+    forkserver preloads, so that its workers start without importing solver packages)."""
+    return tuple(module for modules in FAMILIES.values() for module in modules)
+
+
 def family_backends(prefix: str, kind: str = "qp") -> dict[str, Factory]:
     """Name -> factory of the ``kind`` backends family ``prefix`` provides here ({} if none)."""
     return dict(_family(prefix, kind))
@@ -97,6 +110,31 @@ def available_backends(kind: str = "qp") -> list[str]:
     names = [name for k in kinds for prefix in FAMILIES for name in _family(prefix, k)]
     names += [name for name, f in _registered.items() if name not in names and (kind == "all" or _kind(f) == kind)]
     return names
+
+
+def _unknown_backend(name: str, names: list[str], kind: str) -> ValueError:
+    """The suite's one error for a backend name that cannot be used here."""
+    listed = ", ".join(names) or "none"
+    if kind != "all" and name not in names and name in available_backends("all"):
+        return ValueError(f"backend {name!r} is not a {kind} backend; available here: {listed}")
+    return ValueError(f"unknown backend {name!r}; available here: {listed}")
+
+
+def check_backend(name: str, kind: str = "all", *, among: Iterable[str] | None = None) -> str:
+    """Validate a backend name before anything runs; return it unchanged.
+
+    ``name`` must be a backend of ``kind`` ("qp": QP and LQ backends, "nlp" or "all")
+    installed or registered here, or, when ``among`` is given (e.g. the backends a
+    controller supports), one of those names. Raises ValueError
+    ``unknown backend 'x'; available here: a, b, ...`` (``backend 'x' is not a qp backend;
+    ...`` for a name of another kind), the same message wherever a name is checked.
+    """
+    if not isinstance(name, str):
+        raise ValueError(f"backend name must be a string, got {name!r}")
+    names = list(among) if among is not None else available_backends(kind)
+    if name in names:
+        return name
+    raise _unknown_backend(name, names, "all" if among is not None else kind)
 
 
 def accepts(name: str) -> str:
@@ -134,9 +172,7 @@ def factory(name: str) -> Factory:
     prefix = _prefix(name)
     found = _family(prefix).get(name) or _family(prefix, "nlp").get(name)
     if found is None:
-        raise ValueError(
-            f"unknown backend {name!r}; available here: {', '.join(available_backends('all'))}"
-        )
+        raise _unknown_backend(name, available_backends("all"), "all")
     return found
 
 
@@ -175,7 +211,7 @@ def open_session(
     if isolate:
         from .isolation import IsolatedSession
 
-        return IsolatedSession(backend, make, profile, time_limit)
+        return IsolatedSession(backend, make, profile, time_limit, preload=family_modules())
     return Session(backend, make, profile, time_limit)
 
 

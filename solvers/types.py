@@ -46,6 +46,25 @@ casadi/<plugin>                     CasADi's ``t_wall_solver`` where it is nonze
                                     our clock around the conic call (osqp and superscs
                                     report 0, qrqp reports no stats)
 riccati                             our clock around ``solve_riccati`` (no setup)        s
+riccati+<qp>                        our clock around this backend's numerical work       s
+                                    (factorisation when recomputed, affine passes,
+                                    active set) plus, on the QP path, the QP backend's
+                                    own solve_time (solvers/backends/riccati_screen.py)
+hpipm                               CasADi's ``t_wall_solver`` of its hpipm OCP conic,   s
+                                    else our clock around the call
+acados/hpipm                        our clock around acados' HPIPM OCP QP ``solve()``    s
+casadi/ipopt, casadi/fatrop         NLP: CasADi's ``t_wall_total`` of the nlpsol call;   s
+                                    in RTI mode our clock around the step (Jacobians
+                                    and the one QP)
+casadi/sqpmethod+<qp>               NLP: as casadi/ipopt (the sqpmethod's QP plugin      s
+                                    inside)
+acados/sqp_rti, acados/sqp          NLP: our clock around acados' ``solve()``            s
+acados/sqp_rti+<qp>                 NLP: as acados/sqp_rti                               s
+acados/sqp+<qp>                     NLP: as acados/sqp                                   s
+rti/<backend>                       NLP: our clock around the Gauss-Newton step          s
+                                    (evaluation, LQ data, the QP session's solve)
+sqp/<backend>                       NLP: our clock around the SQP loop (every step as    s
+                                    rti/<backend>)
 ==================================  ===================================================  =====
 """
 from __future__ import annotations

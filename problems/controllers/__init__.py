@@ -6,8 +6,10 @@ simply leaves its controllers out.
 from __future__ import annotations
 
 import importlib
+from typing import Any
 
 from problems.controllers.base import ControlOutput, Controller
+from problems.scenarios import ScenarioInstance
 
 # name -> "module:Class"
 _ENTRIES = {
@@ -33,7 +35,7 @@ for _name, _target in _ENTRIES.items():
             raise
 
 
-def make_controller(name: str, inst, **kwargs) -> Controller:
+def make_controller(name: str, inst: ScenarioInstance, **kwargs: Any) -> Controller:
     """Build controller `name` for a built scenario; a clear error for an unknown name."""
     if name not in CONTROLLERS:
         raise ValueError(f"unknown controller {name!r}; choose one of {sorted(CONTROLLERS)}")

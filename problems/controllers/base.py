@@ -30,6 +30,7 @@ class ControlOutput:
 
     @property
     def result(self) -> QPResult | None:
+        """The step's last solve (the one whose solution was applied, or tried), or None."""
         return self.results[-1] if self.results else None
 
 
@@ -181,6 +182,7 @@ class Controller(ABC):
         """The input for step k at state x."""
 
     def __call__(self, k: int, x: np.ndarray) -> ControlOutput:
+        """``control(k, x)`` with the state checked (shape, finite) and the input checked finite."""
         x = np.asarray(x, dtype=float)
         if x.shape != (self.system.nx,):
             raise ValueError(f"controller {self.name!r}: state must have {self.system.nx} entries, got {x.shape}")

@@ -5,12 +5,12 @@ nonlinear model", default) or along the reference (option ``linearization="refer
 in deviation coordinates dx = x - x_trim, du = u - u_trim over the next N samples:
 
 1. the leader (quad 1, u1 = inputs 0-3) computes the team optimum (x^t, u1^t, u2^t) of its
-   cost J1 from the current state (``problems.game.solve_team``, or the team QP through
+   cost J1 from the current state (``solvers.lq.game.solve_team``, or the team QP through
    ``solvers`` when a ``backend`` is given);
 2. it designs and announces the incentive u1_k = u1^t_k + P_k (x_k - x^t_k) + L_k (u2_k - u2^t_k)
-   (``problems.game.design_incentive``; module docstring there for the derivation);
+   (``solvers.lq.game.design_incentive``; docs/game.md for the derivation);
 3. the follower (quad 2, u2 = inputs 4-7) minimises its own cost J2 given that strategy
-   (``problems.game.best_response``, or the follower's QP through ``solvers``) and applies
+   (``solvers.lq.game.best_response``, or the follower's QP through ``solvers``) and applies
    the first move of its reply; the leader applies its strategy's first move. When the
    incentive works the follower's reply is u2^t, so the applied pair is the team optimum's
    first move: the closed loop is then the receding-horizon LQ tracker of J1 with preview of
@@ -19,11 +19,12 @@ in deviation coordinates dx = x - x_trim, du = u - u_trim over the next N sample
    optimum against it) or fails (reported in ``info``).
 
 Weights: J1 is the scenario's (Q = Qf = Q1, R = blkdiag(R11, R12), split by player), J2 is
-chapter 6's (``problems.scenarios.ch6``: Q2 from the 28 printed entries less two spurious
-ones, R21, R22 as printed; ch6's docstring has the mapping) unless the options give Q2
+chapter 6's on every scenario (``CH6_Q2``, ``CH6_R21``, ``CH6_R22`` below: the thesis'
+only game, so its follower's weights are this controller's defaults; chapter 6's scenarios
+also carry them in ``Scenario.controller_options["game"]``) unless the options give Q2
 (diagonal entries, 26 values, or a matrix), Q2f, R21, R22 (4 values or matrices). The
 thesis prints no terminal weights although its boundary conditions (6.10), (6.29) carry
-them: Q1_N = Qf, Q2_N = Q2.
+them: Q1_N = Qf, Q2_N = Q2 (Q2f defaults to Q2's diagonal).
 
 The comparison LQR is the "lqr" controller with the same scenario (the infinite-horizon
 regulator of J1's weights, no preview).
@@ -32,12 +33,12 @@ Horizon: ``self.horizon`` (the constructor's ``horizon`` or option ``N``; defaul
 scenario's). Options (``GAME_SCHEMA``): linearization ("trim" | "reference"),
 model_substeps (RK4 substeps of the reference linearisation, default 1), follower
 ("best_response" | "team": play u2^t without solving the follower's problem),
-incentive (True), last_stage ("reaction" | "offset", see problems.game), Q2, Q2f, R21, R22,
+incentive (True), last_stage ("reaction" | "offset", see solvers.lq.game), Q2, Q2f, R21, R22,
 time_limit, isolate (for the backend sessions).
 
 Reported solves (``ControlOutput.results``): the team solve, then the follower's solve. A
 recursion is reported as a QPResult with backend "game/recursion" and the residuals
-qpsolvers would compute on its sparse QP (``problems.game.kkt_residuals``). A solve is
+qpsolvers would compute on its sparse QP (``solvers.lq.game.kkt_residuals``). A solve is
 applied only if the suite's verification accepts it (``Controller.accept``); otherwise
 (or if the backend raises) the step falls back: a failed team solve applies the last
 accepted team plan shifted to this step ("plan"), or the trim before any ("trim"); a
@@ -53,16 +54,29 @@ from typing import Any
 
 import numpy as np
 
-from problems import game as G
 from problems.controllers.base import ControlOutput, Controller, failed_solve
 from problems.controllers.options import Option
 from problems.discrete import DiscreteModel
-from problems.scenarios import ch6
 from solvers import open_session
+from solvers.lq import game as G
 from solvers.types import QPResult, Status
 
 RECURSION = "game/recursion"
 _NX, _NU_PLAYER = 2 * (3 + 5 * 2), 4  # the game is two-quad only: 26 states, 4 inputs per player
+
+# The follower's cost J2 (eq. 6.26) of chapter 6, the thesis' only game: the defaults of
+# options Q2, R21, R22 on every scenario. Diagonals in the state order of the two-quad
+# system and the input order [Fz, Mx, My, Mz]; the reading of the printed entries (Q2: 28
+# printed for 26 states, two spurious 1e-4 dropped) is in problems/scenarios/ch6.py's
+# docstring, whose Q2, R21, R22 are the same values (tests/problems/test_game.py checks).
+#: Q2 (L1599): the follower's state weight, 26 diagonal entries
+CH6_Q2 = (1000, 143, 33, 0.0001, 100, 0.1,
+          573, 6, 0.0001, 0.0001, 0.0001, 0.0001, 0.0001, 0.0001, 0.0001, 0.0001,  # quad 1
+          573, 6, 115, 0.0001, 0.0001, 0.0001, 0.0001, 0.0001, 0.0001, 0.0001)  # quad 2
+#: R21 (L1607): the follower's weight on the leader's input
+CH6_R21 = (0.1, 0.001, 0.001, 0.001)
+#: R22 (L1609): the follower's weight on its own input
+CH6_R22 = (1.0, 0.01, 0.01, 0.01)
 
 
 def _weight_check(n: int):
@@ -89,7 +103,7 @@ GAME_SCHEMA = {
                        choices=("best_response", "team"), nullable=False),
     "incentive": Option(bool, True, "the leader announces the incentive (False: u1^t open loop)",
                         nullable=False),
-    "last_stage": Option(str, "reaction", "the incentive's last stage (problems.game.design_incentive)",
+    "last_stage": Option(str, "reaction", "the incentive's last stage (solvers.lq.game.design_incentive)",
                          choices=("reaction", "offset"), nullable=False),
     "Q2": _weight_option(_NX, "the follower's state weight (default chapter 6's)"),
     "Q2f": _weight_option(_NX, "the follower's terminal weight (default Q2's diagonal)"),
@@ -124,7 +138,8 @@ def _weight(value, n: int, name: str) -> np.ndarray:
     raise ValueError(f"{name}: expected {n} diagonal entries or an ({n}, {n}) matrix, got shape {a.shape}")
 
 
-def recursion_result(lq_data: tuple, X, U, lam, objective: float, solve_time: float, wall: float) -> QPResult:
+def recursion_result(lq_data: tuple, X: np.ndarray, U: np.ndarray, lam: np.ndarray, objective: float,
+                     solve_time: float, wall: float) -> QPResult:
     """A recursion's answer as a QPResult in the sparse QP form's variables."""
     A, B, c, Q, q, R, r, x0 = lq_data
     pr, dr, gap = G.kkt_residuals(A, B, c, Q, q, R, r, x0, X, U, lam)
@@ -136,6 +151,8 @@ def recursion_result(lq_data: tuple, X, U, lam, objective: float, solve_time: fl
 
 
 class GameController(Controller):
+    """Receding-horizon incentive Stackelberg game between quad 1 (leader) and quad 2 (follower)."""
+
     name = "game"
     description = ("receding-horizon incentive Stackelberg game: leader quad 1 computes the team "
                    "optimum and an incentive, follower quad 2 best-responds (recursion or any QP backend)")
@@ -145,6 +162,7 @@ class GameController(Controller):
     options_schema = GAME_SCHEMA
 
     def setup(self) -> None:
+        """Build the game from the scenario (linearisation, both costs) and open the sessions."""
         o = self.options
         inst, s = self.inst, self.system
         if s.n_quads != 2:
@@ -156,10 +174,10 @@ class GameController(Controller):
         self.follower = o["follower"]
         self.incentive = o["incentive"]
         self.last_stage = o["last_stage"]
-        Q2 = _weight(ch6.Q2 if o["Q2"] is None else o["Q2"], s.nx, "Q2")
+        Q2 = _weight(CH6_Q2 if o["Q2"] is None else o["Q2"], s.nx, "Q2")
         Q2f = _weight(np.diag(Q2) if o["Q2f"] is None else o["Q2f"], s.nx, "Q2f")
-        R21 = _weight(ch6.R21 if o["R21"] is None else o["R21"], 4, "R21")
-        R22 = _weight(ch6.R22 if o["R22"] is None else o["R22"], 4, "R22")
+        R21 = _weight(CH6_R21 if o["R21"] is None else o["R21"], 4, "R21")
+        R22 = _weight(CH6_R22 if o["R22"] is None else o["R22"], 4, "R22")
         time_limit, isolate = o["time_limit"], o["isolate"]
         self.x_eq, self.u_eq = (np.asarray(v, float) for v in inst.trim)
         N, nx = self.N, s.nx
@@ -269,6 +287,7 @@ class GameController(Controller):
         return U2, res
 
     def control(self, k: int, x: np.ndarray) -> ControlOutput:
+        """The team optimum, the incentive and the follower's reply; both players' first moves."""
         g = self.game_at(k, x)
         team, team_res = self._solve_team(g)
         results = [team_res]
@@ -306,6 +325,7 @@ class GameController(Controller):
         return ControlOutput(u=self.u_eq + np.concatenate([u1, u2]), results=results, info=info)
 
     def close(self) -> None:
+        """Close the team and follower sessions."""
         for name in ("session", "follower_session"):
             sess = getattr(self, name, None)
             if sess is not None:

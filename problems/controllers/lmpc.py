@@ -100,6 +100,9 @@ LMPC_SCHEMA: dict[str, Option] = {
 
 
 class LMPCController(Controller):
+    """Constrained linear MPC about the trim: one LQ tracking problem re-solved every step by
+    any QP or LQ backend, warm-started from the shifted plan (module docstring)."""
+
     name = "lmpc"
     description = "constrained linear MPC about the trim (rotor limits, soft state bounds), any QP backend"
     uses_backend = True
@@ -114,6 +117,8 @@ class LMPCController(Controller):
     options_schema = LMPC_SCHEMA
 
     def setup(self) -> None:
+        """Build the LQ tracking problem, open the solver session and compile the QP form
+        (part of the timed setup)."""
         o = {k: v for k, v in self.options.items() if v is not None}
         self.warm_mode = o.pop("warm_start")
         form = o.pop("form", None)
@@ -186,6 +191,8 @@ class LMPCController(Controller):
         ocp.relinearise_tensions(X, U)
 
     def control(self, k: int, x: np.ndarray) -> ControlOutput:
+        """Solve step k's QP from state x and apply the plan's first input; a solve that fails
+        verification falls back to the previous plan (or the trim input)."""
         ocp = self.ocp
         if ocp.tension_rows == "plan":
             self._relinearise(k, x)
@@ -228,6 +235,7 @@ class LMPCController(Controller):
         return ControlOutput(u=u, results=[res], info=info)
 
     def close(self) -> None:
+        """Close the solver session."""
         session = getattr(self, "session", None)
         if session is not None:
             session.close()
@@ -293,6 +301,9 @@ class _StageLayout:
 
 
 class LTVMPCController(LMPCController):
+    """Constrained linear time-varying MPC: lmpc with the model linearised along the
+    reference (new A_k, B_k, c_k every step, the same sparsity)."""
+
     name = "ltv_mpc"
     description = ("constrained linear time-varying MPC: the RK4 model linearised along the "
                    "reference (new A_k, B_k, c_k every step), any QP backend")

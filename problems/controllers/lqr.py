@@ -14,16 +14,20 @@ from solvers.lq import dlqr
 
 
 class LQRController(Controller):
+    """Discrete infinite-horizon LQR about the trim, tracking the full-state reference."""
+
     name = "lqr"
     description = "infinite-horizon discrete LQR about the trim (DARE), full-state reference tracking"
     options_schema: dict = {}  # the scenario's Q and R are its design: no options
 
     def setup(self) -> None:
+        """Linearize and discretize at the trim, and solve the DARE for the gain K."""
         inst = self.inst
         x_eq, u_eq = inst.trim
         self.A, self.B = self.system.linearize(x_eq, u_eq, dt=inst.dt)
         self.K, self.P = dlqr(self.A, self.B, inst.Q, inst.R)
 
     def control(self, k: int, x: np.ndarray) -> ControlOutput:
+        """u = u_ref_k - K (x - x_ref_k)."""
         x_ref, u_ref = self.inst.ref_window(k, 1)
         return ControlOutput(u=u_ref[0] - self.K @ (x - x_ref[0]))

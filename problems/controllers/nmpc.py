@@ -4,7 +4,10 @@ backends of the solver layer (:mod:`solvers.nlp.casadi_nlp`).
 ``nmpc`` solves the multiple-shooting OCP of :func:`problems.nmpc_problem.nmpc_ocp` (RK4
 of the nonlinear plant, eq. 5.2's cost with the scenario's Q, R, Qf, per-rotor thrust
 limits, the scenario's state bounds soft or hard) to convergence every control step,
-warm-started from the shifted previous iterate (primal and multipliers). ``nmpc_rti``
+warm-started from the shifted previous iterate (primal and multipliers), through any NLP
+backend that solves to convergence: ``sqp/<qp or lq backend>`` (a Gauss-Newton SQP on the
+stage-structured LQ step, :mod:`solvers.nlp.lq_sqp`; the default ``sqp/riccati+piqp``),
+``casadi/ipopt``, ``casadi/fatrop``, ``casadi/sqpmethod+<qp>``, ``acados/sqp``. ``nmpc_rti``
 takes one Gauss-Newton SQP step per control step (real-time iteration, Diehl et al.): one
 linearisation and one QP, through any backend that takes real-time iterations: ``rti/<qp or
 lq backend>`` (the step as a stage-structured LQ problem, :mod:`solvers.nlp.lq_step`; the
@@ -116,14 +119,16 @@ class NMPCController(Controller):
     name = "nmpc"
     description = "nonlinear MPC (thesis 5.3): multiple shooting on RK4, an NLP backend re-solved each step"
     uses_backend = True
-    default_backend = "casadi/ipopt"
+    # measured fastest to convergence (two quads, N = 50, 1500 steps of t5.2-spiral, far start:
+    # 34 ms median, first solve 1.6 s, 5 of 1500 solves unverified; IPOPT with the exact
+    # Hessian in the VM: 2.6 s per step on the approach). See the README for the others.
+    default_backend = "sqp/riccati+piqp"
     options_schema = NMPC_SCHEMA
     rti = False
     # Table 5.2 in the default suite: the real-time iteration, an NMPC scheme (the thesis does
-    # not say how its NLPs were solved). Solved to convergence, IPOPT needs 2.6 s per step on
-    # the far-start approach (the exact Hessian in the VM, tension rows; 100 steps measured),
-    # about an hour per 1500-step run; the best full NMPC here (acados/sqp) 72-113 ms median
-    # and only after `cablebench setup acados`. The thesis suite runs nmpc itself.
+    # not say how its NLPs were solved), to keep the default run near 5 minutes: solved to
+    # convergence a 1500-step Table 5.2 loop takes about 90 s (sqp/riccati+piqp) against
+    # about 25 s. The thesis suite runs nmpc itself.
     table_stand_in = "nmpc_rti"
 
     @staticmethod
@@ -134,6 +139,8 @@ class NMPCController(Controller):
 
     # ------------------------------------------------------------------ setup
     def setup(self) -> None:
+        """Check the backend, build the OCP and open its NLP session; code generation,
+        compilation and the solver build happen here (the timed setup)."""
         from solvers import open_session
 
         o = self.options
@@ -184,6 +191,8 @@ class NMPCController(Controller):
         return NLPWarmStart(ocp.initial_guess(x, Xr, Ur, mode)), 0.0
 
     def control(self, k: int, x: np.ndarray) -> ControlOutput:
+        """Solve step k's OCP from state x (or take RTI steps) from the shifted previous
+        iterate and apply the plan's first input; a rejected solve falls back (module docstring)."""
         t_start = time.perf_counter()
         Xr, Ur = self.inst.ref_window(k, self.N + 1)
         Ur = Ur[: self.N]
@@ -236,6 +245,7 @@ class NMPCController(Controller):
         return Ur[0].copy(), "reference"
 
     def close(self) -> None:
+        """Close the NLP session."""
         self.session.close()
 
 

@@ -49,11 +49,14 @@ PD_SCHEMA = {
 
 
 class PDController(Controller):
+    """Cascaded PD baseline: quad position -> force, attitude -> torques; swing left open-loop."""
+
     name = "pd"
     description = "cascaded PD: payload position -> thrust and attitude, attitude -> torques"
     options_schema = PD_SCHEMA
 
     def setup(self) -> None:
+        """The gains from the options' natural frequencies and damping, and the reference to track."""
         o = self.options
         wn, zeta, wa, za = o["wn"], o["zeta"], o["wn_att"], o["zeta_att"]
         self.kp, self.kd = wn**2, 2 * zeta * wn
@@ -90,6 +93,7 @@ class PDController(Controller):
             self._ff = np.array([U[k, 0::4, None] * s.thrust_directions(X[k]) for k in range(len(X))])
 
     def control(self, k: int, x: np.ndarray) -> ControlOutput:
+        """Per quad: thrust along body z and the torques that turn it toward the commanded force."""
         s = self.system
         i = min(k, len(self._pos) - 1)
         _, p = s.positions(x)

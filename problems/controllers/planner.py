@@ -19,6 +19,8 @@ from problems.controllers.pd import PD_SCHEMA, PDController
 
 
 class PDPlannerController(PDController):
+    """The PD controller tracking the scenario's offline ILQR plan (planner mode)."""
+
     name = "pd_planner"
     description = "cascaded PD tracking an offline ILQR plan (thesis chapter 7's planner mode)"
     uses_backend = True
@@ -28,6 +30,7 @@ class PDPlannerController(PDController):
     options_schema = {**PD_SCHEMA, **ILQR_SCHEMA}
 
     def setup(self) -> None:
+        """Plan the scenario offline with ILQR (timed as setup) and hand the plan to the PD."""
         _check_backend(self.backend)
         super().setup()
         ilqr_opts = {k: v for k, v in self.options.items() if k in ILQR_SCHEMA}

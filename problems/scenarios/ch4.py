@@ -1,7 +1,7 @@
 """Chapter 4's scenarios: Tables 4.2, 4.3 and 4.4 (PD, LQR, ILQR on one and two quads)."""
 from dataclasses import replace
 
-from problems.scenarios import SCENARIOS, Scenario, register
+from problems.scenarios.base import SCENARIOS, Scenario, register
 
 # the thesis' weights (see the package docstring for how printed entries map to states)
 Q_ONE = (0.039, 5, 0.039, 5, 10, 50, 1.44, 0.00001, 0.65, 0.035, 0.65, 0.035, 1, 1, 1, 1)  # sec. 4.4

@@ -91,7 +91,7 @@ leaves them or diverges.
 """
 from dataclasses import replace
 
-from problems.scenarios import SCENARIOS, Disturbance, Scenario, register
+from problems.scenarios.base import SCENARIOS, Disturbance, Scenario, register
 from problems.scenarios.ch4 import Q_TWO, R_TWO
 
 THESIS_HORIZON = 900  # L1150: "prediction horizon is selected as 900 steps"

@@ -30,7 +30,10 @@ Weights (L1597-1609), diagonal in the state order of L1595, which is ours:
 - The scenario's Q and R are the team's: Q = Qf = Q1, R = blkdiag(R11, R12) (J1 of eq. 6.5).
   The comparison LQR (single decision maker, its weights not printed, L1662) uses them:
   it is the infinite-horizon regulator of the same cost J1. The follower's Q2, R21, R22
-  are the game controller's defaults (problems/controllers/game.py).
+  are also the game controller's own defaults on every scenario (``CH6_Q2``, ``CH6_R21``,
+  ``CH6_R22`` in problems/controllers/game.py, the same values); these scenarios carry
+  them explicitly (``Scenario.controller_options["game"]``, ``GAME_OPTIONS`` below;
+  options given to the controller override them).
 
 References (L1591-1595), 30 s at 0.02 s ("the time vector of the three trajectories is
 started from the initial zero operating point", L1591); no payload start is named, so the
@@ -50,7 +53,7 @@ thesis does not state its RMSE window; the metrics here cover the whole run.
 """
 import math
 
-from problems.scenarios import Scenario, register
+from problems.scenarios.base import Scenario, register
 
 CABLES = ((45.0, 0.0), (135.0, 0.0))  # L1595, "single" convention
 
@@ -70,8 +73,11 @@ assert len(Q1) == len(Q2) == 26
 
 EIGHT = dict(size=0.0, amplitude_rate=0.1, period=2 * math.pi / 0.3, aspect=0.5)
 
+# the follower's cost J2 (eq. 6.26) for the game controller: its Q2, R21, R22 options
+GAME_OPTIONS = {"game": {"Q2": Q2, "R21": R21, "R22": R22}}
+
 _COMMON = dict(system="two-single", duration=30.0, Q=Q1, R=R11 + R12, cable_angles_deg=CABLES,
-               controllers=("game", "lqr"), table="6.1")
+               controllers=("game", "lqr"), table="6.1", controller_options=GAME_OPTIONS)
 
 register(Scenario(
     name="t6.1-star",

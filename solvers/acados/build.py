@@ -277,6 +277,7 @@ class Handle:
         self.N = s.N
 
     def dim(self, stage: int, field: str) -> int:
+        """A dimension of one stage (``ocp_nlp_dims_get_from_attr``: "x", "u", "lbx", ...)."""
         return int(self._dim(self._cfg, self._dims, self._out, stage, field.encode()))
 
     @staticmethod
@@ -288,6 +289,7 @@ class Handle:
         self._out_set(self._cfg, self._dims, self._out, stage, field, self._ptr(v))
 
     def get(self, stage: int, field: bytes, n: int) -> np.ndarray:
+        """An iterate field of one stage, ``n`` entries, read into a new array."""
         out = np.empty(n)
         self._out_get(self._cfg, self._dims, self._out, stage, field, self._ptr(out))
         return out
@@ -308,6 +310,7 @@ class Handle:
         self._con_set(self._cfg, self._dims, self._in, stage, field, self._ptr(v))
 
     def params(self, stage: int, v: np.ndarray) -> None:
+        """The model parameters of one stage; RuntimeError if acados refuses them."""
         if self._params(self.solver.capsule, stage, v.ctypes.data_as(POINTER(c_double)), v.shape[0]) != 0:
             raise RuntimeError(f"acados refused the parameters of stage {stage}")
 
@@ -359,6 +362,7 @@ class StageBuffers:
         self.buf = {f: np.zeros(int(o[-1]) + 1) for f, o in self.offsets.items()}
 
     def read(self, field: bytes) -> np.ndarray:
+        """An iterate field of every stage, into this field's buffer (returned, reused)."""
         h, buf, base = self.h, self.buf[field], self.buf[field].ctypes.data
         for k, (n, o) in enumerate(zip(self.sizes[field], self.offsets[field])):
             if n:
@@ -366,6 +370,7 @@ class StageBuffers:
         return buf
 
     def write(self, field: bytes, values: np.ndarray) -> None:
+        """An iterate field of every stage from one flat array (stage k's entries after k-1's)."""
         buf = self.buf[field]
         buf[:-1] = values
         h, base = self.h, buf.ctypes.data

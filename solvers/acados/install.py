@@ -62,21 +62,26 @@ class Installation:
 
     @property
     def package(self) -> Path:
+        """The ``acados`` directory of the tree."""
         return self.root / "acados"
 
     @property
     def source_dir(self) -> Path:  # what acados calls ACADOS_SOURCE_DIR
+        """The install prefix (headers, libraries, the renderer)."""
         return self.package / "install"
 
     @property
     def renderer(self) -> Path:
+        """The ``t_renderer`` binary that acados_template renders its C code with."""
         return self.source_dir / "bin" / "t_renderer"
 
     @property
     def template(self) -> Path:
+        """The ``acados_template`` Python package of the tree."""
         return self.package / "acados_template"
 
     def library(self, name: str) -> Path:
+        """The path of one shared library, ``name`` with its ``lib`` prefix and without ``.so``."""
         return self.source_dir / "lib" / f"{name}.so"
 
     def problems(self) -> list[str]:

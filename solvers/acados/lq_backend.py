@@ -338,6 +338,7 @@ class AcadosLQBackend(Backend):
 
     # ------------------------------------------------------------------ solve
     def solve(self, problem: Any, warm: WarmStart | None) -> RawSolution:
+        """Solve an LQData with the generated acados solver, rebuilt only when the layout changes."""
         lq_mod = _lq_module()
         if not isinstance(problem, lq_mod.LQData):
             return RawSolution(Status.ERROR, message=(
@@ -394,6 +395,7 @@ class AcadosLQBackend(Backend):
         return x, y, z, z_box
 
     def close(self) -> None:
+        """Drop the acados solver and its handle (the built library stays on disk)."""
         self._solver = self._h = None
         self._lq = self._form = None
 

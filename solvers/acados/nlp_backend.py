@@ -45,14 +45,16 @@ for the minimal step, which it reads as an error.
 Accuracy profiles: the NLP tolerance of :func:`solvers.nlp.casadi_nlp.profile_tol` for
 acados' tol_stat, tol_eq, tol_ineq, tol_comp; the QP at tol / 100 (at most 1e-8), as for
 sqpmethod. Time limits: a verdict after the fact (acados has no time-limit option).
+
+Modules: this one (the backend, its options, the Gauss-Newton step's verification),
+:mod:`solvers.acados.nlp_layout` (the index maps above), :mod:`solvers.acados.nlp_codegen`
+(the generated OCP and its model functions).
 """
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from typing import Any
 
-import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
@@ -61,6 +63,8 @@ from ..nlp.ocp import MultipleShootingOCP, OCPProblem, kkt_measures
 from ..types import Profile, Status
 from . import build
 from .build import COMP_FLOOR, INF, Build, Handle, StageBuffers, column_major
+from .nlp_codegen import QP_ITER_MAX, _acados_ocp, _model_functions
+from .nlp_layout import _Layout, _Maps
 
 __all__ = ["AcadosNLPBackend", "NLP_QP", "NLP_SOLVERS", "backend_names", "parse"]
 
@@ -73,7 +77,6 @@ _STATUS = {0: ("ACADOS_SUCCESS", Status.OPTIMAL), 1: ("ACADOS_NAN_DETECTED", Sta
            2: ("ACADOS_MAXITER", Status.MAX_ITER), 3: ("ACADOS_MINSTEP", Status.INACCURATE),
            4: ("ACADOS_QP_FAILURE", Status.ERROR)}
 _UNIFIED = {Status.OPTIMAL: "SOLVER_RET_SUCCESS", Status.MAX_ITER: "SOLVER_RET_LIMITED"}
-QP_ITER_MAX = 100
 _BOTH, _SQP = ("sqp", "sqp_rti"), ("sqp",)
 #: acados run-time options a user may set through ``solver_options``: type and the solver
 #: types that take them (acados ends the process on a field its solver type does not
@@ -100,116 +103,8 @@ def parse(name: str) -> tuple[str, str]:
 
 
 def backend_names() -> list[str]:
+    """Every acados NLP backend name: each NLP solver with each QP solver."""
     return [f"acados/{k}{'' if qp == 'hpipm' else '+' + qp}" for k in NLP_SOLVERS for qp in NLP_QP]
-
-
-@dataclass(frozen=True)
-class _Layout:
-    """Index maps between the OCP's w / g and acados' stages (see the module docstring)."""
-
-    ib: np.ndarray  # bounded state components (acados idxbx, stages 1..N)
-    pos_soft: np.ndarray  # positions of the soft ones in ib (idxsbx)
-    pos_hard: np.ndarray  # positions of the hard ones in ib
-    up: np.ndarray  # soft components (index into i_soft) with a finite upper bound
-    dn: np.ndarray  # ... with a finite lower bound
-    lbx: np.ndarray  # acados bounds of stages 1..N (INF for an absent side)
-    ubx: np.ndarray
-    lg: np.ndarray  # input rows
-    ug: np.ndarray
-    absent: bool  # some row or bound has one side only (at INF in acados)
-
-    @classmethod
-    def of(cls, ocp: MultipleShootingOCP) -> "_Layout":
-        ib = ocp.ib
-        pos = {int(i): j for j, i in enumerate(ib)}
-        soft = np.array([pos[int(i)] for i in ocp.i_soft], int)
-        hard = np.array([pos[int(i)] for i in ocp.i_hard], int)
-        up = np.flatnonzero(np.isfinite(ocp.x_hi[ocp.i_soft]))
-        dn = np.flatnonzero(np.isfinite(ocp.x_lo[ocp.i_soft]))
-        fin = lambda v, s: np.where(np.isfinite(v), v, s * INF)  # noqa: E731
-        h_sides = [ocp.path.lo, ocp.path.hi] if ocp.nh else []
-        sides = np.concatenate([ocp.x_lo[ib], ocp.x_hi[ib], ocp.g_lo, ocp.g_hi, *h_sides])
-        return cls(ib, soft, hard, up, dn, fin(ocp.x_lo[ib], -1), fin(ocp.x_hi[ib], 1),
-                   fin(ocp.g_lo, -1), fin(ocp.g_hi, 1), bool(np.any(~np.isfinite(sides))))
-
-
-@dataclass(frozen=True)
-class _Maps:
-    """Gathers between the OCP's vectors and acados' stage-major buffers (x, u, sl/su, pi,
-    lam of stages 0..N concatenated; index -1 is an absent entry, read as 0):
-    ``lam_g[g_dst] = lam[g_up] - lam[g_lo]`` (rows: x0, input rows, state bounds),
-    ``lam_x[x_dst] = lam[x_up] - lam[x_lo]`` (hard state bounds as variable bounds),
-    ``lam_x[w_s] = -min(lam[ls], lam[us])`` (the slacks' bounds), ``lam_g[gap] = -pi``."""
-
-    w_x: np.ndarray  # w index of each x entry (stages 0..N)
-    w_u: np.ndarray
-    w_s: np.ndarray  # w index of each slack (stages 1..N)
-    w_s_x: np.ndarray  # w index of the state component each slack belongs to
-    lo_s: np.ndarray  # its bounds (per slack)
-    hi_s: np.ndarray
-    gap: np.ndarray
-    g_dst: np.ndarray
-    g_up: np.ndarray
-    g_lo: np.ndarray
-    x_dst: np.ndarray
-    x_up: np.ndarray
-    x_lo: np.ndarray
-    ls: np.ndarray  # lam position of each slack's lower / upper slack bound
-    us: np.ndarray
-    ls_bound: np.ndarray  # lam position of the bound that slack relaxes
-    us_bound: np.ndarray
-    lam_sizes: list[int]
-    n_lam: int
-
-    @classmethod
-    def of(cls, ocp: MultipleShootingOCP, lay: _Layout) -> "_Maps":
-        N, nx, ng, ns, nb = ocp.N, ocp.nx, len(ocp.G), ocp.ns, len(lay.ib)
-        n_hr = len(ocp.i_hard) if ocp.hard_bounds == "rows" else 0
-        n_up = len(lay.up)
-        g = ([], [], [])
-        x = ([], [], [])
-        ls, us, ls_b, us_b, sizes = [], [], [], [], []
-        off = 0
-        none = lambda n: np.full(n, -1)  # noqa: E731
-        nh = ocp.nh
-        for k, st in enumerate(ocp.stages[:N + 1]):
-            if k == 0:  # [lbx0 (nx), lg, lh, ubx0 (nx), ug, uh]
-                half = nx + ng + nh
-                lb, lgk, ub, ugk = off, off + nx, off + half, off + half + nx
-                g[0].append(st.x0); g[1].append(ub + np.arange(nx)); g[2].append(lb + np.arange(nx))
-                size = 2 * half
-            else:  # [lbx (nb), lg (ng, k < N), lh (nh, k < N), ubx, ug, uh, ls (ns), us (ns)]
-                ngk = ng if k < N else 0
-                half = nb + ngk + (nh if k < N else 0)
-                lb, lgk, ub, ugk = off, off + nb, off + half, off + half + nb
-                ph, psoft = lay.pos_hard, lay.pos_soft
-                if n_hr:
-                    g[0].append(st.xb[:n_hr]); g[1].append(ub + ph); g[2].append(lb + ph)
-                elif len(ph):
-                    x[0].append(st.x[ocp.i_hard]); x[1].append(ub + ph); x[2].append(lb + ph)
-                g[0].append(st.xb[n_hr:n_hr + n_up]); g[1].append(ub + psoft[lay.up]); g[2].append(none(n_up))
-                g[0].append(st.xb[n_hr + n_up:]); g[1].append(none(len(lay.dn))); g[2].append(lb + psoft[lay.dn])
-                ls.append(off + 2 * half + np.arange(ns)); us.append(off + 2 * half + ns + np.arange(ns))
-                ls_b.append(lb + psoft); us_b.append(ub + psoft)
-                size = 2 * half + 2 * ns
-            if k < N and ng:
-                g[0].append(st.ug); g[1].append(ugk + np.arange(ng)); g[2].append(lgk + np.arange(ng))
-            if k < N and nh:
-                g[0].append(st.h); g[1].append(ugk + ng + np.arange(nh)); g[2].append(lgk + ng + np.arange(nh))
-            sizes.append(size)
-            off += size
-        cat = lambda parts: np.concatenate(parts).astype(int) if parts else np.zeros(0, int)  # noqa: E731
-        i_s = np.tile(ocp.i_soft, N)
-        return cls(ocp.idx_x.ravel(), ocp.idx_u.ravel(), ocp.idx_s.ravel(), ocp.idx_x[1:, ocp.i_soft].ravel(),
-                   ocp.x_lo[i_s], ocp.x_hi[i_s], cat([st.gap for st in ocp.stages[:N]]),
-                   *(cat(p) for p in g), *(cat(p) for p in x), cat(ls), cat(us), cat(ls_b), cat(us_b), sizes, off)
-
-    def slack_upper(self, xs: np.ndarray) -> np.ndarray:
-        """Whether each slack belongs to its upper side, for states ``xs``: the side the
-        state is nearer to (the only finite one, for one-sided bounds)."""
-        lo, hi = self.lo_s, self.hi_s
-        with np.errstate(invalid="ignore"):
-            return np.where(np.isfinite(hi) & np.isfinite(lo), xs - hi > lo - xs, np.isfinite(hi))
 
 
 class AcadosNLPBackend:
@@ -259,10 +154,12 @@ class AcadosNLPBackend:
 
     @property
     def iteration_limit(self) -> int:
+        """SQP iterations per solve: 1 for the real-time iteration, else ``max_iter`` or the default."""
         return 1 if self.kind == "sqp_rti" else (self.max_iter or SQP_MAX_ITER)
 
     @property
     def qp_tol(self) -> float:
+        """Tolerance of the inner QP solver, tighter than the profile's NLP tolerance."""
         return min(1e-8, self.tol * 1e-2)
 
     # ------------------------------------------------------------------ setup
@@ -481,6 +378,7 @@ class AcadosNLPBackend:
         return sol, stats, None
 
     def close(self) -> None:
+        """Drop the generated solver and the OCP it holds."""
         self._ocp = self._h = self._lin = None
         self._solver = None
 
@@ -541,57 +439,3 @@ def _x0_ref(problem: OCPProblem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     ocp, p = problem.ocp, np.asarray(problem.p, float)
     nx, nu, N = ocp.nx, ocp.nu, ocp.N
     return p[:nx], p[nx:nx + (N + 1) * nx].reshape(N + 1, nx), p[nx + (N + 1) * nx:].reshape(N, nu)
-
-
-def _model_functions(name: str, ocp: MultipleShootingOCP) -> list[ca.Function]:
-    """acados' discrete-dynamics functions from the OCP's map and fast Jacobian:
-    ``(x, u, p) -> x+`` and ``(x, u, p) -> (x+, [dF/du, dF/dx]')``; with path rows, the
-    constraint functions ``(x, u, z, p) -> h`` and ``-> (h, [dh/du, dh/dx]', dh/dz')``."""
-    m = ocp.model
-    x, u, p = ca.SX.sym("x", m.nx), ca.SX.sym("u", m.nu), ca.SX.sym("p", 0)
-    xn, J = m.F_jac(x, u)
-    jac_ut_xt = ca.vertcat(J[:, m.nx:].T, J[:, :m.nx].T)
-    fns = [ca.Function(f"{name}_dyn_disc_phi_fun", [x, u, p], [m.F(x, u)]),
-           ca.Function(f"{name}_dyn_disc_phi_fun_jac", [x, u, p], [xn, jac_ut_xt])]
-    if ocp.nh:
-        z = ca.SX.sym("z", 0)
-        hv, Jh = ocp.path.h_jac(x, u)
-        fns += [ca.Function(f"{name}_constr_h_fun", [x, u, z, p], [hv]),
-                ca.Function(f"{name}_constr_h_fun_jac_uxt_zt", [x, u, z, p],
-                            [hv, ca.vertcat(Jh[:, m.nx:].T, Jh[:, :m.nx].T), ca.SX(0, ocp.nh)])]
-    return fns
-
-
-def _acados_ocp(name: str, ocp: MultipleShootingOCP, st: dict) -> Any:
-    """The AcadosOcp of a structure (placeholder values: the backend sets them at run time)."""
-    nx, nu, N, ng = st["nx"], st["nu"], st["N"], st["ng"]
-    o = build.ls_ocp(name, nx, nu, N)
-    m, c, k = o.model, o.cost, o.constraints
-    m.disc_dyn_expr = ocp.model.F(m.x, m.u)  # for the record only: the functions are ours
-    if ng:
-        k.C, k.D, k.lg, k.ug = np.zeros((ng, nx)), np.zeros((ng, nu)), -np.ones(ng), np.ones(ng)
-    if st["nh"]:  # for the dimensions only: the functions are ours (_model_functions)
-        m.con_h_expr = ocp.path.h(m.x, m.u)
-        k.lh, k.uh = -np.ones(st["nh"]), np.ones(st["nh"])
-    ib, isb = np.asarray(st["idxbx"], int), np.asarray(st["idxsbx"], int)
-    if len(ib):
-        k.idxbx, k.lbx, k.ubx = ib, -np.ones(len(ib)), np.ones(len(ib))
-        k.idxbx_e, k.lbx_e, k.ubx_e = ib, -np.ones(len(ib)), np.ones(len(ib))
-    if len(isb):
-        ns = len(isb)
-        k.idxsbx, k.idxsbx_e = isb, isb
-        c.zl = c.zu = c.Zl = c.Zu = np.ones(ns)
-        c.zl_e = c.zu_e = c.Zl_e = c.Zu_e = np.ones(ns)
-    so = o.solver_options
-    so.integrator_type = "DISCRETE"
-    so.nlp_solver_type = st["nlp_solver"]
-    so.qp_solver = st["qp_solver"]
-    if st["qp_solver"].startswith("PARTIAL"):
-        so.qp_solver_cond_N = st["cond_N"]
-    so.hessian_approx = st["hessian"]
-    so.tf = float(N)  # time step 1: acados scales stage costs by it
-    so.nlp_solver_max_iter = SQP_MAX_ITER
-    so.qp_solver_iter_max = QP_ITER_MAX
-    so.print_level = 0
-    so.ext_fun_compile_flags = build.CFLAGS
-    return o

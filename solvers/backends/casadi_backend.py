@@ -25,7 +25,7 @@ import numpy as np
 import qpsolvers
 import scipy.sparse as sp
 
-from ..isolation import describe_exit
+from ..exitcodes import describe_exit
 from ..metrics import kkt_qp
 from ..types import PROFILES, Profile, Status
 from . import Backend, Conversions, RawSolution, WarmStart, as_csc, bounds, classify, has_box
@@ -98,7 +98,7 @@ class CasadiBackend(Backend):
 
     warm_starts = True
 
-    def __init__(self, name, profile, time_limit=None):
+    def __init__(self, name: str, profile: Profile, time_limit: float | None = None) -> None:
         super().__init__(name, profile, time_limit)
         self.plugin = name.split("/", 1)[1]
         self.lq_form = "condensed" if self.plugin in DENSE else "sparse"
@@ -133,6 +133,7 @@ class CasadiBackend(Backend):
         return time.perf_counter() - t0
 
     def solve(self, problem: qpsolvers.Problem, warm: WarmStart | None) -> RawSolution:
+        """Solve with the plugin's conic function, rebuilt only when a sparsity changes."""
         t0 = time.perf_counter()
         H, A = self._data(problem)
         build_time = self._function(H, A)
@@ -249,4 +250,5 @@ def probe() -> dict[str, str]:
 
 
 def backends() -> dict[str, Callable]:
+    """``casadi/<plugin>`` -> factory, for the plugins the probe found loadable here."""
     return {f"casadi/{p}": CasadiBackend for p, why in probe().items() if not why}

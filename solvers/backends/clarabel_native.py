@@ -81,4 +81,5 @@ class ClarabelBackend(NativeBackend):
 
 
 def backends() -> dict[str, type[NativeBackend]]:
+    """The one backend name this module provides, with its class."""
     return {"clarabel": ClarabelBackend}

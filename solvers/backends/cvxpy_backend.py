@@ -26,7 +26,7 @@ import numpy as np
 import qpsolvers
 import scipy.sparse as sp
 
-from ..types import Status
+from ..types import Profile, Status
 from . import Backend, RawSolution, WarmStart, as_csc
 from .options import options
 
@@ -159,7 +159,7 @@ class CvxpyBackend(Backend):
 
     warm_starts = True  # cvxpy's warm_start: reuse its cached solver object (OSQP, Clarabel)
 
-    def __init__(self, name, profile, time_limit=None):
+    def __init__(self, name: str, profile: Profile, time_limit: float | None = None) -> None:
         super().__init__(name, profile, time_limit)
         self.solver = name.split("/", 1)[1]
         self.lq_form = "condensed" if self.solver in DENSE else "sparse"
@@ -191,6 +191,7 @@ class CvxpyBackend(Backend):
         return t1 - t0, t2 - t1
 
     def solve(self, problem: qpsolvers.Problem, warm: WarmStart | None) -> RawSolution:
+        """Update the model's parameters (rebuilding it if the structure changed) and solve."""
         build_time = self._update(problem)
         model = self._model
         if warm is not None:
@@ -216,5 +217,6 @@ class CvxpyBackend(Backend):
 
 
 def backends() -> dict[str, type[Backend]]:
+    """``cvxpy/<SOLVER>`` -> factory, for the candidate solvers cvxpy has installed."""
     installed = set(cp.installed_solvers())
     return {f"cvxpy/{s}": CvxpyBackend for s in CANDIDATES if s in installed}

@@ -70,6 +70,7 @@ class OcpForm:
 
     @classmethod
     def of(cls, qp: Any) -> "OcpForm":
+        """The structured form of a sparse ParametricQP; move blocking is refused (ValueError)."""
         lq = qp.lq
         if lq.blocks is not None:
             raise ValueError("hpipm: move blocking couples stages; use a QP backend for it")
@@ -206,7 +207,7 @@ class HpipmOcpBackend(Backend):
 
     accepts = "lq"
 
-    def __init__(self, name, profile, time_limit=None):
+    def __init__(self, name: str, profile: Profile, time_limit: float | None = None) -> None:
         super().__init__(name, profile, time_limit)
         self._lq: Any = None  # the LQData the current form was built or updated for
         self._form: OcpForm | None = None
@@ -238,6 +239,7 @@ class HpipmOcpBackend(Backend):
         return "setup"
 
     def solve(self, problem: Any, warm: WarmStart | None) -> RawSolution:
+        """Solve an LQData as an OCP, updating the stage data in place when its layout holds."""
         lq_mod = _lq_module()
         if not isinstance(problem, lq_mod.LQData):
             return RawSolution(Status.ERROR, message=(
@@ -275,4 +277,5 @@ class HpipmOcpBackend(Backend):
 
 
 def backends() -> dict[str, Callable]:
+    """The one backend name this module provides, with its factory."""
     return {"hpipm": HpipmOcpBackend}

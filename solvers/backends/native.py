@@ -26,7 +26,7 @@ import numpy as np
 import qpsolvers
 import scipy.sparse as sp
 
-from ..types import Status
+from ..types import Profile, Status
 from . import Backend, Conversions, RawSolution, WarmStart, same_structure
 
 # statuses after which the solver's iterate is returned (for inspection, judged by residuals)
@@ -63,7 +63,7 @@ class NativeBackend(Backend):
 
     STATUS: ClassVar[dict[Any, Status]] = {}
 
-    def __init__(self, name, profile, time_limit=None):
+    def __init__(self, name: str, profile: Profile, time_limit: float | None = None) -> None:
         super().__init__(name, profile, time_limit)
         self._conv = Conversions()
         self._solver: Any = None
@@ -98,6 +98,7 @@ class NativeBackend(Backend):
         return "values" if all(map(same_structure, form.mats, old.mats)) else "setup"
 
     def solve(self, problem: qpsolvers.Problem, warm: WarmStart | None) -> RawSolution:
+        """Set the solver up (or update it in place if the structure is unchanged) and solve."""
         t0 = time.perf_counter()
         form = self._form(problem)
         t1 = time.perf_counter()

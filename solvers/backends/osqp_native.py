@@ -102,4 +102,5 @@ def _stack_duals(problem: qpsolvers.Problem, warm: WarmStart, m: int) -> np.ndar
 
 
 def backends() -> dict[str, type[NativeBackend]]:
+    """The one backend name this module provides, with its class."""
     return {"osqp": OsqpBackend}

@@ -72,4 +72,5 @@ class PiqpBackend(NativeBackend):
 
 
 def backends() -> dict[str, type[NativeBackend]]:
+    """The one backend name this module provides, with its class."""
     return {"piqp": PiqpBackend}

@@ -18,7 +18,7 @@ import numpy as np
 import proxsuite
 import qpsolvers
 
-from ..types import Status
+from ..types import Profile, Status
 from . import RawSolution, WarmStart, all_dense, as_csc, as_dense, bounds, has_box
 from .native import Form, NativeBackend, Run, concat, identity_rows, stack
 from .options import options
@@ -40,7 +40,7 @@ class ProxqpBackend(NativeBackend):
     warm_starts = True
     STATUS = STATUS
 
-    def __init__(self, name, profile, time_limit=None):
+    def __init__(self, name: str, profile: Profile, time_limit: float | None = None) -> None:
         super().__init__(name, profile, time_limit)
         self._last_params: dict | None = None  # proximal and penalty parameters at the end
 
@@ -127,4 +127,5 @@ def _duals(problem: qpsolvers.Problem, warm: WarmStart) -> tuple[np.ndarray | No
 
 
 def backends() -> dict[str, type[NativeBackend]]:
+    """The one backend name this module provides, with its class."""
     return {"proxqp": ProxqpBackend}

@@ -17,7 +17,7 @@ from typing import Any, Callable
 import numpy as np
 import qpsolvers
 
-from ..types import Status
+from ..types import Profile, Status
 from . import (Backend, Conversions, FiniteForm, RawSolution, WarmStart, as_csc, as_dense,
                classify, finite_form)
 from .options import options
@@ -71,7 +71,7 @@ def _status_text(ex: dict) -> str:
 class QpsolversBackend(Backend):
     """``qpsolvers/<solver>``: one call of qpsolvers.solve_problem per solve."""
 
-    def __init__(self, name, profile, time_limit=None):
+    def __init__(self, name: str, profile: Profile, time_limit: float | None = None) -> None:
         super().__init__(name, profile, time_limit)
         self.solver = name.split("/", 1)[1]
         self.dense = self.solver in DENSE_SOLVERS
@@ -91,6 +91,7 @@ class QpsolversBackend(Backend):
                                  problem.lb, problem.ub)
 
     def solve(self, problem: qpsolvers.Problem, warm: WarmStart | None) -> RawSolution:
+        """Convert the problem to the solver's form and call qpsolvers.solve_problem once."""
         t0 = time.perf_counter()
         converted = self._convert(problem)
         qp = converted.problem if isinstance(converted, FiniteForm) else converted
@@ -137,4 +138,5 @@ def _dual(v: np.ndarray | None, block: Any) -> np.ndarray | None:
 
 
 def backends() -> dict[str, type[Backend]]:
+    """``qpsolvers/<solver>`` -> factory, for every solver qpsolvers finds installed."""
     return {f"qpsolvers/{s}": QpsolversBackend for s in sorted(qpsolvers.available_solvers)}

@@ -24,6 +24,7 @@ class RiccatiBackend(Backend):
     accepts = "lq"
 
     def solve(self, problem: Any, warm: WarmStart | None) -> RawSolution:
+        """Solve an LQData by the Riccati recursion; bounded problems are refused as errors."""
         lq_mod = _lq_module()
         if not isinstance(problem, lq_mod.LQData):
             return RawSolution(Status.ERROR, message=(
@@ -43,4 +44,5 @@ class RiccatiBackend(Backend):
 
 
 def backends() -> dict[str, type[Backend]]:
+    """The one backend name this module provides, with its class."""
     return {"riccati": RiccatiBackend}

@@ -1,4 +1,5 @@
-"""The NLP layer of the solver layer: a generic multiple-shooting OCP (:mod:`.ocp`), fast
+"""The NLP layer of the solver layer: a generic multiple-shooting OCP (:mod:`.ocp`, its stage
+functions in :mod:`.stage`, its derivatives in :mod:`.derivatives`), fast
 stage-model building blocks (:mod:`.model`), the compile cache of generated C
 (:mod:`.codegen`), and CasADi's NLP solvers as a registered backend family
 (:mod:`.casadi_nlp`: ``casadi/ipopt``, ``casadi/fatrop``, ``casadi/sqpmethod+<qp>`` and

@@ -211,6 +211,7 @@ class NLPBackend:
 
     @property
     def iteration_limit(self) -> int:
+        """The solver's iteration limit: ``max_iter`` if given, else the method's default."""
         return self.max_iter or (SQP_MAX_ITER if self.kind == "sqpmethod" else IPOPT_MAX_ITER)
 
     # ------------------------------------------------------------------ setup
@@ -256,6 +257,7 @@ class NLPBackend:
 
     @property
     def qp_tol(self) -> float:
+        """The QP subproblems' tolerance: the NLP's / 100, at most 1e-8."""
         return min(1e-8, self.tol * 1e-2)
 
     @property
@@ -340,6 +342,7 @@ class NLPBackend:
         return {"x": w + d, "lam_g": la, "lam_x": lx, "f": f}, stats, None
 
     def close(self) -> None:
+        """Drop the built solvers (the next ``setup`` builds them again)."""
         self._solvers, self._ocp = {}, None
 
 
@@ -466,6 +469,7 @@ class NLPSession:
                         duality_gap=gap, settings=settings, message=msg, extra=extra)
 
     def close(self) -> None:
+        """Release the backend's solvers."""
         self.backend.close()
 
     def __enter__(self) -> "NLPSession":

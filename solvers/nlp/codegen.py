@@ -3,7 +3,7 @@
 The NLP backends spend most of their time evaluating per-stage model functions (the
 discrete map, its Jacobian, the stage Hessian of the Lagrangian). CasADi's virtual machine
 interprets them; generated C compiled with ``-O1`` is several times faster (measured in
-:mod:`solvers.nlp.ocp`). :func:`compile_functions` generates a group of functions into one
+:mod:`solvers.nlp.derivatives`). :func:`compile_functions` generates a group of functions into one
 C file, builds a shared library and loads every function from it with ``casadi.external``.
 
 The cache: ``$CABLEBENCH_CACHE`` (default ``~/.cache/cablebench``) ``/casadi/<name>_<key>.so``,
@@ -37,7 +37,7 @@ import casadi as ca
 
 __all__ = ["FLAGS", "Build", "cache_dir", "compile_functions", "compiler", "cpu_model", "file_lock", "status"]
 
-#: -O1: measured on the two-quad stage Jacobian (33,705 nodes, solvers.nlp.ocp): -O2 and -O3
+#: -O1: measured on the two-quad stage Jacobian (33,705 nodes, solvers.nlp.derivatives): -O2 and -O3
 #: built 2-2.5x longer and ran no faster within the noise; -O0 ran the Hessian slower than the VM
 FLAGS: tuple[str, ...] = ("-O1", "-march=native", "-fPIC", "-shared")
 COMPILE_TIMEOUT = 1800.0  # s: a build that takes longer is abandoned (VM fallback, reason recorded)

@@ -39,6 +39,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..types import Profile, Status
+from .buffered import BufferedCall
 from .ocp import MultipleShootingOCP, OCPProblem
 
 __all__ = ["INNER_FAMILIES", "LQStepBackend", "backends"]
@@ -50,17 +51,18 @@ INNER_FAMILIES = ("riccati", "hpipm", "acados", "piqp", "clarabel", "osqp", "pro
 PREFIX = "rti/"
 
 
-def backends() -> dict[str, Callable]:
-    """``rti/<name>`` for the QP and LQ backends of :data:`INNER_FAMILIES` installed here
-    (not plain ``riccati``, which answers only unconstrained problems)."""
+def inner_backends() -> list[str]:
+    """The QP and LQ backends of :data:`INNER_FAMILIES` installed here that can take the
+    step (not plain ``riccati``, which answers only unconstrained problems)."""
     from ..registry import family_backends
 
-    out: dict[str, Callable] = {}
-    for family in INNER_FAMILIES:
-        for name, make in family_backends(family).items():
-            if name != "riccati" and getattr(make, "accepts", "qp") in ("qp", "lq"):
-                out[PREFIX + name] = LQStepBackend
-    return out
+    return [name for family in INNER_FAMILIES for name, make in family_backends(family).items()
+            if name != "riccati" and getattr(make, "accepts", "qp") in ("qp", "lq")]
+
+
+def backends() -> dict[str, Callable]:
+    """``rti/<name>`` for every :func:`inner_backends` name."""
+    return {PREFIX + name: LQStepBackend for name in inner_backends()}
 
 
 class LQStepBackend:
@@ -70,11 +72,13 @@ class LQStepBackend:
 
     accepts = "nlp"
     kind = "rti"
+    prefix = PREFIX
     hessian = "gauss-newton"
     iteration_limit = 1
 
     @staticmethod
     def takes_rti_steps(name: str) -> bool:
+        """Yes: one Gauss-Newton step per call (what nmpc_rti runs)."""
         return True
 
     @staticmethod
@@ -85,23 +89,30 @@ class LQStepBackend:
     def __init__(self, name: str, profile: Profile, time_limit: float | None = None, *,
                  hessian: str | None = None, max_iter: int | None = None,
                  solver_options: dict | None = None) -> None:
-        if not name.startswith(PREFIX) or len(name) == len(PREFIX):
-            raise ValueError(f"backend name {name!r}: expected 'rti/<QP or LQ backend>', e.g. 'rti/riccati+piqp'")
+        pre = self.prefix
+        if not name.startswith(pre) or len(name) == len(pre):
+            raise ValueError(f"backend name {name!r}: expected '{pre}<QP or LQ backend>', e.g. '{pre}riccati+piqp'")
         if hessian not in (None, "gauss-newton"):
             raise ValueError(f"{name}: the real-time iteration uses the Gauss-Newton Hessian, got hessian={hessian!r}")
-        if max_iter not in (None, 1) or solver_options:
-            raise ValueError(f"{name} takes one Gauss-Newton step per call: no max_iter or solver_options")
+        inner_profile = self._check_options(name, profile, max_iter, solver_options)
         from ..registry import accepts, open_session
 
         self.name, self.profile, self.time_limit = name, profile, time_limit
-        self.qp = name[len(PREFIX):]
+        self.qp = name[len(pre):]
         if accepts(self.qp) not in ("qp", "lq"):
             raise ValueError(f"{name}: {self.qp!r} is not a QP or LQ backend")
-        self.session = open_session(self.qp, profile, time_limit=time_limit)
+        self.session = open_session(self.qp, inner_profile, time_limit=time_limit)
         if self.session.accepts == "qp" and self.session.lq_form != "sparse":
             raise ValueError(f"{name}: {self.qp!r} solves LQ problems in the {self.session.lq_form!r} form, "
                              "whose memory grows with N^2; pick a sparse QP or an LQ backend")
         self._ocp: MultipleShootingOCP | None = None
+
+    def _check_options(self, name: str, profile: Profile, max_iter: int | None,
+                       solver_options: dict | None) -> Profile:
+        """Refuse what the method does not take; the accuracy profile of the step's QP."""
+        if max_iter not in (None, 1) or solver_options:
+            raise ValueError(f"{name} takes one Gauss-Newton step per call: no max_iter or solver_options")
+        return profile
 
     # ------------------------------------------------------------------ setup
     def setup(self, ocp: MultipleShootingOCP) -> None:
@@ -115,8 +126,9 @@ class LQStepBackend:
 
         self._ocp = ocp
         self.rows = _Rows(ocp)
-        self._fjac = ocp._library("jac")["F_jac"].map(ocp.N)
-        self._hjac = ocp._library("jac")["h_jac"].map(ocp.N) if ocp.nh else None
+        # buffered (no DM round trip: 2.5 of the 3.8 ms of a two-quad N = 50 Jacobian call)
+        self._fjac = BufferedCall(ocp._library("jac")["F_jac"].map(ocp.N))
+        self._hjac = BufferedCall(ocp._library("jac")["h_jac"].map(ocp.N)) if ocp.nh else None
         N, nx, nu = ocp.N, ocp.nx, ocp.nu
         soft = np.zeros(nx, bool)
         soft[ocp.i_soft] = True
@@ -139,23 +151,33 @@ class LQStepBackend:
 
     # ------------------------------------------------------------------ steps
     def solve(self, problem: OCPProblem, warm: Any) -> tuple[dict | None, dict, str | None]:
+        """Refused (an error message): this backend takes RTI steps, it does not solve to convergence."""
         return None, {}, (f"{self.name} takes real-time iterations (one Gauss-Newton step), it does not "
                           "solve the NLP to convergence: use it with nmpc_rti")
 
     def rti_step(self, problem: OCPProblem, warm: Any) -> tuple[dict | None, dict, str | None]:
+        """One Gauss-Newton SQP step from ``warm``, its QP solved by the LQ backend."""
         return self.gauss_newton_step(problem, warm)
 
-    def gauss_newton_step(self, problem: OCPProblem, warm: Any) -> tuple[dict | None, dict, str | None]:
-        """(solution, stats, error) of one full Gauss-Newton step from ``warm.x``."""
+    def evaluate(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(F values (nx, N), their Jacobian (nx, N (nx + nu)), h values, h Jacobian; the
+        last two None without path rows) of the stages at (X, U), as new arrays."""
+        Xn, Jac = (a.copy() for a in self._fjac(X[:-1].T, U.T))
+        if self._hjac is None:
+            return Xn, Jac, None, None
+        Hv, HJ = (a.copy() for a in self._hjac(X[:-1].T, U.T))
+        return Xn, Jac, Hv, HJ
+
+    def gauss_newton_step(self, problem: OCPProblem, warm: Any, evals: tuple | None = None
+                          ) -> tuple[dict | None, dict, str | None]:
+        """(solution, stats, error) of one full Gauss-Newton step from ``warm.x``; ``evals``:
+        :meth:`evaluate` at ``warm.x`` if the caller has it already."""
         ocp = problem.ocp
         self.setup(ocp)
         try:
             t0 = time.perf_counter()
             X, U, _ = ocp.unpack(warm.x)
-            Xn, Jac = (np.asarray(a, float) for a in self._fjac(X[:-1].T, U.T))
-            Hv = HJ = None
-            if self._hjac is not None:
-                Hv, HJ = (np.asarray(a, float) for a in self._hjac(X[:-1].T, U.T))
+            Xn, Jac, Hv, HJ = evals if evals is not None else self.evaluate(X, U)
             t1 = time.perf_counter()
             lin = self._linearisation(problem, X, U, Xn, Jac, Hv, HJ)
             self.lq_qp.update_matrices(**lin)
@@ -227,6 +249,7 @@ class LQStepBackend:
         return {"x": w, "lam_g": lam_g, "lam_x": lam_x, "f": ocp.cost(w, p)}
 
     def close(self) -> None:
+        """Close the LQ backend's session and forget the OCP."""
         self.session.close()
         self._ocp = None
 

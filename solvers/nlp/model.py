@@ -8,7 +8,7 @@ Jacobian; the same Jacobian from the variational equations of RK4 (``rk4``: four
 evaluations of the continuous Jacobian, chained) has 59,827 nodes, and with the
 continuous Jacobian written implicitly (``second_order``: ``d qdd = M^-1 (dr - dM qdd)``,
 one LDL factorisation of M shared by the value and every column) 33,705. See
-:mod:`solvers.nlp.ocp` for the timings.
+:mod:`solvers.nlp.derivatives` for the timings.
 """
 from __future__ import annotations
 
@@ -60,7 +60,8 @@ def ldl_solve(M: ca.SX, B: ca.SX) -> ca.SX:
     return ca.horzcat(*cols)
 
 
-def second_order(x: ca.SX, u: ca.SX, M: ca.SX, r: ca.SX, iq, iqd, name: str = "xdot_jac") -> ca.Function:
+def second_order(x: ca.SX, u: ca.SX, M: ca.SX, r: ca.SX, iq: np.ndarray | list[int], iqd: np.ndarray | list[int],
+                 name: str = "xdot_jac") -> ca.Function:
     """``(x, u) -> (xdot, d xdot / d(x, u))`` of a mechanical system ``M(x) qdd = r(x, u)``
     whose state holds q at ``iq`` and qdot at ``iqd``: ``xdot[iq] = x[iqd]``,
     ``xdot[iqd] = qdd``. The solve is not differentiated: ``d qdd = M^-1 (dr - (dM) qdd)``

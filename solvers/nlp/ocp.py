@@ -33,123 +33,22 @@ With slacks the terminal stage has "controls" (s_N), which CasADi's HPIPM interf
 not admit, so a copy stage ``x_c = x_N`` (``gap_N = x_c - x_N``, no cost, no bounds) ends
 the horizon: the same problem, nx more variables and rows. Without slacks there is none.
 
-Derivatives: per-stage functions of the :class:`StageModel` (value and Jacobian; the
-exact Hessian of ``lam'F`` only when a method asks for it), evaluated for all stages in
-one mapped call and scattered into the NLP's sparsity (``jac_g_fn``, ``jac_fg_fn``,
-``hess_lag``): the solvers that accept user derivatives (IPOPT, sqpmethod, the RTI step)
-get them; fatrop, which accepts none, gets the NLP written with an external F that
-carries the same compiled derivatives (``nlp_ad``). The stage functions are generated to
-C and compiled once (:mod:`solvers.nlp.codegen`, ``compiled=True``, the default), with
-CasADi's virtual machine as the fallback (``codegen`` lists what was built and why not).
-
-Per-stage cost of the model functions, measured for the 26-state, 8-input two-quadrotor
-payload model of the suite (one RK4 step of 20 ms; one mapped call over 50 stages divided
-by 50; 2 cores shared with other jobs at load 3-7, so compare ratios; the compiled rows
-are ``-O1 -march=native`` builds; ``tests/benchmarks/test_nmpc_stage.py`` re-measures the
-Jacobian rows, ``solvers.nlp.model`` has the formulations):
-
-===========================================  ========  =============  =======================
-function, formulation                        SX nodes  VM per stage   compiled per stage
-===========================================  ========  =============  =======================
-Jacobian, AD of RK4(solve(M, r))              155,685  2.0-4.6 ms     170 us (49 s build)
-Jacobian, variational RK4, AD of xdot          59,827  0.4-0.7 ms     66 us (14 s)
-Jacobian, variational RK4, implicit LDL qdd    33,705  0.4-1.0 ms     20-50 us (19 s CPU)
-Hessian of lam'F, AD with CasADi's QR solve   632,908  7.6 ms         --
-Hessian of lam'F, AD with the LDL solve       344,924  5.2 ms         1.7 ms (376 s CPU)
-===========================================  ========  =============  =======================
-
-(``avoid_stack`` code: a work vector instead of one local variable per node, whose
-register allocation took half of gcc's time; -O2/-O3 took 2-2.5x longer to build and ran
-no faster within the noise; -O0 built the Hessian in 175 s CPU but ran it at 15 ms per
-stage, slower than the VM.)
+Derivatives (per-stage functions in one mapped call, scattered into the NLP's sparsity) and
+the measured cost of the stage functions: :mod:`solvers.nlp.derivatives`.
 """
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-import scipy.sparse as sp
 
 from . import codegen
+from .buffered import BufferedCall
+from .derivatives import OCPDerivatives
+from .stage import PathConstraint, StageModel, _ad_functions
 
 __all__ = ["MultipleShootingOCP", "OCPProblem", "PathConstraint", "StageModel"]
-
-
-class StageModel:
-    """The discrete map ``F(x, u) -> x+`` of an OCP with its Jacobian ``F_jac(x, u) ->
-    (x+, dF/d(x, u))`` (default: CasADi's AD of F, expanded to SX) and, built on request,
-    the Hessian ``F_hess(x, u, lam) -> d2(lam'F)/d(x, u)2`` (AD of F)."""
-
-    def __init__(self, F: ca.Function, F_jac: ca.Function | None = None) -> None:
-        if F.n_in() != 2 or F.n_out() != 1:
-            raise ValueError(f"StageModel: F must map (x, u) to x+, got {F.n_in()} inputs, {F.n_out()} outputs")
-        self.nx, self.nu = F.size1_in(0), F.size1_in(1)
-        if F.size1_out(0) != self.nx:
-            raise ValueError(f"StageModel: F maps {self.nx} states to {F.size1_out(0)}; it must return x+")
-        x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu)
-        if not F.is_a("SXFunction"):
-            F = F.expand()
-        xn = F(x, u)
-        self.F = ca.Function("F", [x, u], [xn], ["x", "u"], ["xnext"])
-        if F_jac is None:
-            F_jac = ca.Function("F_jac", [x, u], [xn, ca.jacobian(xn, ca.vertcat(x, u))])
-        if F_jac.size_out(1) != (self.nx, self.nx + self.nu):
-            raise ValueError(f"StageModel: F_jac must return (x+, dF/d(x, u)) of shape ({self.nx}, "
-                             f"{self.nx + self.nu}), got {F_jac.size_out(1)}")
-        if not F_jac.is_a("SXFunction"):
-            F_jac = F_jac.expand()
-        self.F_jac = ca.Function("F_jac", [x, u], F_jac(x, u), ["x", "u"], ["xnext", "jac"])
-        self._hess: ca.Function | None = None
-
-    @property
-    def key(self) -> str:
-        """A short hash of the model (its serialised map and Jacobian): library names."""
-        return hashlib.sha256(self.F.serialize().encode() + self.F_jac.serialize().encode()).hexdigest()[:10]
-
-    def hessian(self) -> ca.Function:
-        """``(x, u, lam) -> d2(lam'F)/d(x, u)2`` by AD of F (built on first use: it is the
-        largest of the stage functions)."""
-        if self._hess is None:
-            x, u, lam = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu), ca.SX.sym("lam", self.nx)
-            H = ca.hessian(ca.dot(lam, self.F(x, u)), ca.vertcat(x, u))[0]
-            self._hess = ca.Function("F_hess", [x, u, lam], [H], ["x", "u", "lam"], ["hess"])
-        return self._hess
-
-
-class PathConstraint:
-    """Nonlinear path constraints ``lo <= h(x, u) <= hi`` of every stage k < N, with the
-    Jacobian ``dh/d(x, u)`` and, built on request, the Hessian of ``lam'h`` (AD, SX)."""
-
-    def __init__(self, h: ca.Function, lo, hi) -> None:
-        if h.n_in() != 2 or h.n_out() != 1:
-            raise ValueError(f"PathConstraint: h must map (x, u) to one vector, got {h.n_in()} inputs, "
-                             f"{h.n_out()} outputs")
-        self.nx, self.nu, self.nh = h.size1_in(0), h.size1_in(1), h.size1_out(0)
-        lo, hi = (np.broadcast_to(np.asarray(a, float), (self.nh,)).copy() for a in (lo, hi))
-        if np.any(lo > hi):
-            raise ValueError(f"PathConstraint: lo > hi in rows {np.flatnonzero(lo > hi).tolist()}")
-        self.lo, self.hi = lo, hi
-        x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu)
-        if not h.is_a("SXFunction"):
-            h = h.expand()
-        hv = h(x, u)
-        self.h = ca.Function("h", [x, u], [hv], ["x", "u"], ["h"])
-        self.h_jac = ca.Function("h_jac", [x, u], [hv, ca.jacobian(hv, ca.vertcat(x, u))], ["x", "u"], ["h", "jac"])
-        self._hess: ca.Function | None = None
-
-    @property
-    def key(self) -> str:
-        return hashlib.sha256(self.h.serialize().encode()).hexdigest()[:10]
-
-    def hessian(self) -> ca.Function:
-        """``(x, u, lam) -> d2(lam'h)/d(x, u)2``."""
-        if self._hess is None:
-            x, u, lam = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu), ca.SX.sym("lam", self.nh)
-            H = ca.hessian(ca.dot(lam, self.h(x, u)), ca.vertcat(x, u))[0]
-            self._hess = ca.Function("h_hess", [x, u, lam], [H], ["x", "u", "lam"], ["hess"])
-        return self._hess
 
 
 @dataclass(frozen=True)
@@ -178,7 +77,7 @@ _EMPTY = np.zeros(0, int)
 COMPILED = ("all", "first-order", "none")
 
 
-class MultipleShootingOCP:
+class MultipleShootingOCP(OCPDerivatives):
     """Multiple-shooting OCP transcription (see the module docstring).
 
     Parameters
@@ -199,8 +98,10 @@ class MultipleShootingOCP:
         minutes, stays in the VM) or "none" (False)
     """
 
-    def __init__(self, model: StageModel | ca.Function, N: int, Q, R, Qf, *, u_con=None, x_bounds=None,
-                 path: PathConstraint | tuple | None = None, soft=False, rho: float = 1e4,
+    def __init__(self, model: StageModel | ca.Function, N: int, Q: np.ndarray, R: np.ndarray, Qf: np.ndarray, *,
+                 u_con: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+                 x_bounds: tuple[np.ndarray, np.ndarray] | None = None,
+                 path: PathConstraint | tuple | None = None, soft: bool | np.ndarray = False, rho: float = 1e4,
                  rho_quad: float = 0.0, hard_bounds: str = "box", compiled: bool | str = "all") -> None:
         if isinstance(N, bool) or int(N) != N or N < 1:
             raise ValueError(f"N must be a positive integer, got {N!r}")
@@ -374,30 +275,6 @@ class MultipleShootingOCP:
         self._cost = ca.Function("cost", [w, p], [f])
         self._grad_f = ca.Function("grad_f", [w, p], [f, ca.gradient(f, w)])
 
-    def _cost_hessian(self) -> sp.csc_matrix:
-        """The cost's Hessian (constant): blockdiag(Q, R, rho_quad I, ..., Qf), sparse."""
-        rows, cols, vals = [], [], []
-
-        def block(idx, M):
-            r, c = np.meshgrid(idx, idx, indexing="ij")
-            rows.append(r.ravel()); cols.append(c.ravel()); vals.append(np.asarray(M, float).ravel())
-
-        for k, st in enumerate(self.stages[:self.N + 1]):
-            block(st.x, self.Qf if k == self.N else self.Q)
-            if k < self.N:
-                block(st.u, self.R)
-            if len(st.s):
-                block(st.s, self.rho_quad * np.eye(len(st.s)))
-        H = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                          shape=(self.n_w, self.n_w)).tocsc()
-        H.eliminate_zeros()
-        return H
-
-    def cost_hessian_dm(self) -> ca.DM:
-        """The cost's Hessian as a CasADi DM with the whole diagonal in its pattern (so that
-        a QP solver's pattern holds every variable)."""
-        return ca.DM(ca.Sparsity.diag(self.n_w), 0.0) + ca.DM(self.H_gn)
-
     # ------------------------------------------------------------------ NLP functions
     def g_expr(self, F: ca.Function | None = None) -> ca.MX:
         """g(w, p) with the gaps from ``F`` (default: the compiled map), one mapped call."""
@@ -430,124 +307,6 @@ class MultipleShootingOCP:
             self._fns["nlp_ad"] = {"g": self._g_of(self.w_sym, self.p_sym, gaps, self._h_values(per_stage=True))}
         return {"x": self.w_sym, "p": self.p_sym, "f": self.f_expr, "g": self._fns["nlp_ad"]["g"]}
 
-    def _jacobian(self) -> tuple[ca.MX, ca.MX]:
-        """(g, jac_g) from one mapped call of the compiled F_jac, scattered into the NLP's
-        pattern; the linear rows' entries are constants."""
-        if "jac_g" in self._fns:
-            d = self._fns["jac_g"]
-            return d["g"], d["J"]
-        N, nx = self.N, self.nx
-        w, p = self.w_sym, self.p_sym
-        F_jac = self._library("jac")["F_jac"]
-        jsp = self.model.F_jac.sparsity_out(1)
-        Xnext, Jall = F_jac.map(N)(self.Xw, self.Uw)  # (nx, N), (nx, N*(nx+nu))
-        Xn, Hn = ca.MX.sym("Xn", nx, N), ca.MX.sym("Hn", self.nh, N)
-        # constant part: d g / d w with the gaps' F values held (g is linear in w, p, Xn, Hn)
-        Jc = ca.DM(ca.Function("Jc", [w, p, Xn, Hn], [ca.jacobian(self._g_of(w, p, Xn, Hn), w)])(
-            np.zeros(self.n_w), np.zeros(self.n_p), np.zeros((nx, N)), np.zeros((self.nh, N))))
-        r, c = (np.asarray(a, int) for a in Jc.sparsity().get_triplet())
-        rows, cols, srcs = [r], [c], [np.arange(len(r))]
-        n_c = len(r)
-        jr, jc = (np.asarray(a, int) for a in jsp.get_triplet())
-        for k in range(N):  # - dF/d(x_k, u_k): the nonzeros of Jall's block k
-            st = self.stages[k]
-            rows.append(st.gap[jr]); cols.append(np.concatenate([st.x, st.u])[jc])
-            srcs.append(n_c + k * jsp.nnz() + np.arange(jsp.nnz()))
-        parts = [ca.DM(Jc.nonzeros()), -Jall.nz[:]]
-        if self.nh:  # + dh/d(x_k, u_k) into the path rows
-            Hval, HJall = self._library("jac")["h_jac"].map(N)(self.Xw, self.Uw)
-            hsp = self.path.h_jac.sparsity_out(1)
-            hr, hc = (np.asarray(a, int) for a in hsp.get_triplet())
-            n_f = n_c + N * jsp.nnz()
-            for k in range(N):
-                st = self.stages[k]
-                rows.append(st.h[hr]); cols.append(np.concatenate([st.x, st.u])[hc])
-                srcs.append(n_f + k * hsp.nnz() + np.arange(hsp.nnz()))
-            parts.append(ca.vec(HJall.nz[:]))
-        else:
-            Hval = ca.MX(0, N)
-        rows_all, cols_all, src_all = np.concatenate(rows), np.concatenate(cols), np.concatenate(srcs)
-        order = np.lexsort((rows_all, cols_all))  # CCS order: by column, then row
-        rows_all, cols_all, src_all = rows_all[order], cols_all[order], src_all[order]
-        sp = ca.Sparsity.triplet(self.n_g, self.n_w, rows_all.tolist(), cols_all.tolist())
-        if sp.nnz() != len(rows_all):
-            raise RuntimeError("MultipleShootingOCP: overlapping entries in the Jacobian assembly")
-        nz = ca.vertcat(*parts)
-        J = ca.MX(sp, nz[src_all.tolist()])
-        g = self._g_of(w, p, Xnext, Hval)
-        self._fns["jac_g"] = {"g": g, "J": J}
-        return g, J
-
-    @property
-    def jac_g_fn(self) -> ca.Function:
-        """``(x, p) -> (g, jac_g_x)``: IPOPT's ``jac_g`` option."""
-        if "jac_g_fn" not in self._fns:
-            g, J = self._jacobian()
-            self._fns["jac_g_fn"] = {"f": ca.Function("nlp_jac_g", [self.w_sym, self.p_sym], [g, J],
-                                                      ["x", "p"], ["g", "jac_g_x"])}
-        return self._fns["jac_g_fn"]["f"]
-
-    @property
-    def jac_fg_fn(self) -> ca.Function:
-        """``(x, p) -> (f, grad_f_x, g, jac_g_x)``: sqpmethod's ``jac_fg`` option, the RTI step."""
-        if "jac_fg_fn" not in self._fns:
-            g, J = self._jacobian()
-            w, p, f = self.w_sym, self.p_sym, self.f_expr
-            self._fns["jac_fg_fn"] = {"f": ca.Function("nlp_jac_fg", [w, p], [f, ca.gradient(f, w), g, J],
-                                                       ["x", "p"], ["f", "grad_f_x", "g", "jac_g_x"])}
-        return self._fns["jac_fg_fn"]["f"]
-
-    def hess_lag(self, kind: str = "gauss-newton", triu: bool = False) -> ca.Function:
-        """The Hessian of the Lagrangian ``lam_f f + lam_g'g`` as an nlpsol ``hess_lag``
-        Function: "gauss-newton" (constant: the cost's Hessian, the constraint curvature
-        dropped; PSD) or "exact" (compiled per-stage Hessians of lam'F, built on first use);
-        ``triu`` for IPOPT (upper triangle), full for sqpmethod."""
-        if kind not in ("gauss-newton", "exact"):
-            raise ValueError(f"unknown hessian {kind!r}; choose 'gauss-newton' or 'exact'")
-        key = f"hess_{kind}_{bool(triu)}"
-        if key in self._fns:
-            return self._fns[key]["f"]
-        w, p = self.w_sym, self.p_sym
-        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", self.n_g)
-        Hc = self.cost_hessian_dm()
-        H = lam_f * Hc
-        if kind == "exact":
-            N, stages = self.N, self.stages
-            Lgap = ca.horzcat(*[lam_g[st.gap] for st in stages[:N]])
-            # gap = x+ - F: the map's curvature enters with a minus
-            terms = [self._stage_hessians(self._library("hess")["F_hess"], self.model.hessian(), Lgap, -1.0)]
-            if self.nh:  # the path rows h(x_k, u_k): plus lam_h'h''
-                Lh = ca.horzcat(*[lam_g[st.h] for st in stages[:N]])
-                terms.append(self._stage_hessians(self._library("hess")["h_hess"], self.path.hessian(), Lh, 1.0))
-            sp_h = Hc.sparsity()
-            for T in terms:
-                sp_h = sp_h + T.sparsity()
-            H = ca.project(H, sp_h)
-            for T in terms:
-                H = H + ca.project(T, sp_h)
-        if triu:
-            H = ca.triu(H)
-        fn = ca.Function("nlp_hess_l", [w, p, lam_f, lam_g], [H], ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
-        self._fns[key] = {"f": fn}
-        return fn
-
-    def _stage_hessians(self, fn: ca.Function, pattern: ca.Function, lam: ca.MX, sign: float) -> ca.MX:
-        """``sign * sum_k d2(lam_k'f)/d(x_k, u_k)2`` scattered into the NLP's (w, w) pattern
-        from one mapped call of the stage Hessian ``fn`` (per-stage sparsity that of
-        ``pattern``'s output); the stage blocks are disjoint."""
-        N, stages = self.N, self.stages
-        hsp = pattern.sparsity_out(0)
-        hr, hc = (np.asarray(a, int) for a in hsp.get_triplet())
-        H_all = fn.map(N)(self.Xw, self.Uw, lam)  # N copies of hsp side by side
-        rows, cols, srcs = [], [], []
-        for k in range(N):
-            idx = np.concatenate([stages[k].x, stages[k].u])
-            rows.append(idx[hr]); cols.append(idx[hc]); srcs.append(k * hsp.nnz() + np.arange(hsp.nnz()))
-        rows, cols, srcs = np.concatenate(rows), np.concatenate(cols), np.concatenate(srcs)
-        o = np.lexsort((rows, cols))
-        sp_ = ca.Sparsity.triplet(self.n_w, self.n_w, rows[o].tolist(), cols[o].tolist())
-        return ca.MX(sp_, sign * ca.vec(H_all.nz[:])[srcs[o].tolist()])
-
     def hpipm_structure(self) -> dict:
         """The stage sizes CasADi's HPIPM interface needs (``N``, ``nx``, ``nu``, ``ng``)."""
         return {"N": len(self.stages) - 1, "nx": [len(st.x) for st in self.stages],
@@ -555,7 +314,7 @@ class MultipleShootingOCP:
                 "ng": [len(st.x0) + len(st.ug) + len(st.h) + len(st.xb) for st in self.stages]}
 
     # ------------------------------------------------------------------ parameters
-    def params(self, x0, X_ref, U_ref) -> np.ndarray:
+    def params(self, x0: np.ndarray, X_ref: np.ndarray, U_ref: np.ndarray) -> np.ndarray:
         """p from the initial state (nx,), reference states (N+1, nx) and inputs (N, nu)."""
         N, nx, nu = self.N, self.nx, self.nu
         x0, X_ref, U_ref = (np.asarray(a, float) for a in (x0, X_ref, U_ref))
@@ -564,12 +323,14 @@ class MultipleShootingOCP:
                              f"got {x0.shape}, {X_ref.shape}, {U_ref.shape}")
         return np.concatenate([x0, X_ref.ravel(), U_ref.ravel()])
 
-    def problem(self, x0, X_ref, U_ref) -> OCPProblem:
+    def problem(self, x0: np.ndarray, X_ref: np.ndarray, U_ref: np.ndarray) -> OCPProblem:
         """The instance to solve for these parameter values."""
         return OCPProblem(self, self.params(x0, X_ref, U_ref))
 
     # ------------------------------------------------------------------ (un)packing
-    def pack(self, X, U, S=None) -> np.ndarray:
+    def pack(self, X: np.ndarray, U: np.ndarray, S: np.ndarray | None = None) -> np.ndarray:
+        """w from states X (N+1, nx), inputs U (N, nu) and slacks S (N, ns) of stages 1..N
+        (zero if None); the copy stage, if any, repeats x_N."""
         w = np.zeros(self.n_w)
         w[self.idx_x] = X
         w[self.idx_u] = U
@@ -579,12 +340,12 @@ class MultipleShootingOCP:
             w[self.idx_copy] = w[self.idx_x[-1]]
         return w
 
-    def unpack(self, w) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(X (N+1, nx), U (N, nu), S (N, ns) slacks of stages 1..N)."""
         w = np.asarray(w, float).ravel()
         return w[self.idx_x], w[self.idx_u], w[self.idx_s]
 
-    def rollout(self, x0, U) -> np.ndarray:
+    def rollout(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
         """States (N+1, nx) from x0 under the inputs U (N, nu), open loop."""
         X = np.empty((self.N + 1, self.nx))
         X[0] = x0
@@ -593,7 +354,8 @@ class MultipleShootingOCP:
             X[k + 1] = np.asarray(F(X[k], U[k])).ravel()
         return X
 
-    def initial_guess(self, x0, X_ref, U_ref, mode: str = "rollout") -> np.ndarray:
+    def initial_guess(self, x0: np.ndarray, X_ref: np.ndarray, U_ref: np.ndarray, mode: str = "rollout"
+                      ) -> np.ndarray:
         """A cold start: "rollout" (states rolled out from x0 under the reference inputs: no
         shooting gaps) or "reference" (the reference states, x_0 the initial state); a
         rollout that diverges falls back to the reference. The slacks are the states'
@@ -614,10 +376,12 @@ class MultipleShootingOCP:
         Xs = X[1:, self.i_soft]
         return np.maximum(0.0, np.maximum(Xs - self.x_hi[self.i_soft], self.x_lo[self.i_soft] - Xs))
 
-    def shift(self, w, lam_g=None, lam_x=None):
+    def shift(self, w: np.ndarray, lam_g: np.ndarray | None = None, lam_x: np.ndarray | None = None
+              ) -> np.ndarray | tuple[np.ndarray, ...]:
         """A solution shifted one stage forward for the next solve: stage k takes stage k+1's
         values, the last input repeats, x_N is propagated by F; the multipliers of each row
-        group move with their stage."""
+        group move with their stage. Returns w alone, or (w, lam_g[, lam_x]) for the
+        multipliers given."""
         N = self.N
         X, U, S = self.unpack(w)
         Xs = np.vstack([X[1:], np.asarray(self.F(X[N], U[N - 1])).ravel()[None]])
@@ -657,37 +421,62 @@ class MultipleShootingOCP:
             lam_g, lam_x = ca.MX.sym("lam_g", self.n_g), ca.MX.sym("lam_x", self.n_w)
             g, J = self._jacobian()
             grad = ca.gradient(self.f_expr, w) + ca.mtimes(J.T, lam_g) + lam_x
-            self._fns["kkt"] = {"f": ca.Function("kkt", [w, p, lam_g, lam_x], [g, grad, self.f_expr])}
+            fn = ca.Function("kkt", [w, p, lam_g, lam_x], [g, grad, self.f_expr])
+            self._fns["kkt"] = {"f": fn, "call": BufferedCall(fn)}
         return self._fns["kkt"]["f"]
 
-    def kkt_residuals(self, w, p, lam_g, lam_x) -> tuple[float, float, float, float]:
+    def kkt_residuals(self, w: np.ndarray, p: np.ndarray, lam_g: np.ndarray, lam_x: np.ndarray
+                      ) -> tuple[float, float, float, float]:
         """(primal residual, dual residual, complementarity, objective) at (w, lam), unscaled:
         the max violation of the rows and bounds; the inf-norm of ``grad f + J'lam_g +
         lam_x`` (CasADi's signs) and of any multiplier pushing on an absent bound; the max
         of |lam| times the distance to the bound its sign says is active."""
-        g, grad, f = (np.asarray(a, float).ravel() for a in self._kkt_fn()(w, p, lam_g, lam_x))
+        self._kkt_fn()
+        g, grad, f = (a.ravel() for a in self._fns["kkt"]["call"](w, p, lam_g, lam_x))
         pr, du, gap = kkt_measures(np.asarray(w, float).ravel(), g, grad, np.asarray(lam_g, float).ravel(),
                                    np.asarray(lam_x, float).ravel(), self.lbg, self.ubg, self.lbx, self.ubx)
         return pr, du, gap, float(f[0])
 
-    def primal_residual(self, w, p) -> float:
+    def primal_residual(self, w: np.ndarray, p: np.ndarray) -> float:
         """Max violation of the rows and bounds at w (no derivatives: one mapped F call)."""
         if "g" not in self._fns:
-            self._fns["g"] = {"f": ca.Function("g", [self.w_sym, self.p_sym], [self.g_expr()])}
-        g = np.asarray(self._fns["g"]["f"](w, p), float).ravel()
+            fn = ca.Function("g", [self.w_sym, self.p_sym], [self.g_expr()])
+            self._fns["g"] = {"f": fn, "call": BufferedCall(fn)}
+        g = self._fns["g"]["call"](w, p)[0].ravel()
         w = np.asarray(w, float).ravel()
         return float(max(np.max(np.maximum(self.lbg - g, g - self.ubg), initial=0.0),
                          np.max(np.maximum(self.lbx - w, w - self.ubx), initial=0.0), 0.0))
 
-    def cost(self, w, p) -> float:
-        return float(self._cost(w, p))
+    def cost(self, w: np.ndarray, p: np.ndarray) -> float:
+        """The objective at (w, p)."""
+        if "cost" not in self._fns:
+            self._fns["cost"] = {"call": BufferedCall(self._cost)}
+        return float(self._fns["cost"]["call"](w, p)[0][0, 0])
 
-    def max_slack(self, w) -> float:
+    def constraint_values(self, w: np.ndarray, p: np.ndarray, Xn: np.ndarray, Hn: np.ndarray | None) -> np.ndarray:
+        """g(w, p) from the stage values ``Xn = F(x_k, u_k)`` (nx, N) and ``Hn = h(x_k, u_k)``
+        (nh, N; None without path rows), which a caller evaluated already (g is linear in
+        them): no stage function is called."""
+        if "g_of" not in self._fns:
+            self._fns["g_of"] = {"call": BufferedCall(self._g_of)}
+        Hn = np.zeros((self.nh, self.N)) if Hn is None else Hn
+        return self._fns["g_of"]["call"](w, p, Xn, Hn)[0].ravel().copy()
+
+    def violation(self, w: np.ndarray, g: np.ndarray) -> float:
+        """The l1 norm of the violation of the rows (values ``g``) and bounds at ``w``: the
+        infeasibility term of an exact-penalty merit function."""
+        w = np.asarray(w, float).ravel()
+        return float(np.sum(np.maximum(self.lbg - g, 0.0)) + np.sum(np.maximum(g - self.ubg, 0.0))
+                     + np.sum(np.maximum(self.lbx - w, 0.0)) + np.sum(np.maximum(w - self.ubx, 0.0)))
+
+    def max_slack(self, w: np.ndarray) -> float:
+        """The largest slack at w (0 without soft bounds): how far the soft bounds are violated."""
         _, _, S = self.unpack(w)
         return float(np.max(S, initial=0.0)) if S.size else 0.0
 
 
-def kkt_measures(w, g, grad_lag, lam_g, lam_x, lbg, ubg, lbx, ubx) -> tuple[float, float, float]:
+def kkt_measures(w: np.ndarray, g: np.ndarray, grad_lag: np.ndarray, lam_g: np.ndarray, lam_x: np.ndarray,
+                 lbg: np.ndarray, ubg: np.ndarray, lbx: np.ndarray, ubx: np.ndarray) -> tuple[float, float, float]:
     """(primal residual, dual residual, complementarity) of ``min f s.t. lbg <= g <= ubg,
     lbx <= w <= ubx`` at a point, from the constraint values and the Lagrangian's gradient
     (CasADi's sign convention: lam > 0 pushes on the upper bound); the QP step of the RTI
@@ -704,33 +493,3 @@ def kkt_measures(w, g, grad_lag, lam_g, lam_x, lbg, ubg, lbx, ubx) -> tuple[floa
     comp = np.where(lam > 0, lam * d_hi, -lam * d_lo)
     comp[lo == hi] = 0.0
     return float(viol), dual, float(np.max(np.abs(comp), initial=0.0))
-
-
-def _ad_functions(m: "StageModel | PathConstraint", name: str, second_order: bool) -> list[ca.Function]:
-    """The stage function of ``m`` (the map F or the path function h) named ``name`` with
-    the derivative functions CasADi's external looks up by name (``jac_<name>``,
-    ``adj1_<name>`` and, with ``second_order``, ``jac_adj1_<name>``) on the model's fast
-    Jacobian and Hessian, so that CasADi's AD of an NLP calling it runs compiled code. MX
-    wrappers around the SX stage functions: each is generated once per library."""
-    path = isinstance(m, PathConstraint)
-    f, f_jac, o = (m.h, m.h_jac, "h") if path else (m.F, m.F_jac, "xnext")
-    nx, nu, ny = m.nx, m.nu, f.size1_out(0)
-    x, u = ca.MX.sym("x", nx), ca.MX.sym("u", nu)
-    out, lam = ca.MX.sym(f"out_{o}", ny), ca.MX.sym(f"adj_{o}", ny)
-    _, J = f_jac(x, u)
-    Jx, Ju = J[:, :nx], J[:, nx:]
-    fns = [ca.Function(name, [x, u], [f(x, u)], ["x", "u"], [o]),
-           ca.Function(f"jac_{name}", [x, u, out], [Jx, Ju], ["x", "u", f"out_{o}"],
-                       [f"jac_{o}_x", f"jac_{o}_u"]),
-           ca.Function(f"adj1_{name}", [x, u, out, lam], [ca.densify(ca.mtimes(Jx.T, lam)), ca.densify(ca.mtimes(Ju.T, lam))],
-                       ["x", "u", f"out_{o}", f"adj_{o}"], ["adj_x", "adj_u"])]
-    if second_order:
-        H = m.hessian()(x, u, lam)
-        oax, oau = ca.MX.sym("out_adj_x", nx), ca.MX.sym("out_adj_u", nu)
-        fns.append(ca.Function(
-            f"jac_adj1_{name}", [x, u, out, lam, oax, oau],
-            [H[:nx, :nx], H[:nx, nx:], ca.MX(nx, ny), Jx.T, H[nx:, :nx], H[nx:, nx:], ca.MX(nu, ny), Ju.T],
-            ["x", "u", f"out_{o}", f"adj_{o}", "out_adj_x", "out_adj_u"],
-            ["jac_adj_x_x", "jac_adj_x_u", f"jac_adj_x_out_{o}", f"jac_adj_x_adj_{o}",
-             "jac_adj_u_x", "jac_adj_u_u", f"jac_adj_u_out_{o}", f"jac_adj_u_adj_{o}"]))
-    return fns

@@ -19,6 +19,20 @@ def _cablebench():
     return [exe] if exe else [sys.executable, "-m", "bench.cli"]
 
 
+def test_a_closed_stdout_ends_quietly(tmp_path):
+    """`cablebench list | head`: the reader closes the pipe before the listing is written;
+    the command ends with 128 + SIGPIPE and nothing on stderr (no BrokenPipeError traceback)."""
+    import signal
+
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    proc = subprocess.Popen(_cablebench() + ["list"], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    proc.stdout.close()  # before the child has written anything (its imports take longer)
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 128 + signal.SIGPIPE, err
+    assert "Traceback" not in err and "BrokenPipeError" not in err and not err.strip()
+
+
 def test_single_run_prints_metrics_and_thesis_values(tmp_path):
     out = tmp_path / "tmp"
     cmd = _cablebench() + ["run", "--scenario", "t4.2-three-doors", "--controller", "lqr", "--steps", "50",

@@ -11,7 +11,7 @@ import signal
 
 import pytest
 
-import bench.runner as runner
+import bench.runner.limits as limits
 import solvers
 from bench.runner import PLUGINS_ENV, run_sweep
 from bench.store import Store
@@ -58,8 +58,8 @@ def doubles(monkeypatch):
     monkeypatch.setenv(PLUGINS_ENV, f"{__name__}:register_doubles")
     # the default watchdog, scaled down: 3 s + 0.1 s x 10 steps = 4 s of the worker's CPU time
     # (the healthy runs here use well under 1 s); a busy hang reaches it whatever the load
-    monkeypatch.setattr(runner, "DEFAULT_SETUP_ALLOWANCE", 3.0)
-    monkeypatch.setattr(runner, "DEFAULT_STEP_ALLOWANCE", 0.1)
+    monkeypatch.setattr(limits, "DEFAULT_SETUP_ALLOWANCE", 3.0)
+    monkeypatch.setattr(limits, "DEFAULT_STEP_ALLOWANCE", 0.1)
     yield
     for name in DOUBLES:
         solvers.unregister(name)

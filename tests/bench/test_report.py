@@ -82,7 +82,7 @@ def test_shifted_geomean_and_profiles():
 def test_table_51_is_judged_by_constraints_over_the_whole_run():
     """Table 5.1's claim (LMPC keeps the bounds on the plant, the saturated LQR does not)
     holds only over full-length runs; a shortened LMPC run is not comparable, not a failure."""
-    from bench.report import _constraint_verdict
+    from bench.report.thesis import _constraint_verdict
     from problems.scenarios import get_scenario
 
     sc = get_scenario("t5.1-spiral")

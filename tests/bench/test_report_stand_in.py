@@ -29,7 +29,7 @@ def test_the_controllers_own_full_run_comes_first():
 
 
 def test_a_window_ordering_that_does_not_hold_gives_its_measured_reason():
-    from bench.report import _window_ordering
+    from bench.report.thesis import _window_ordering
     from problems.scenarios import get_scenario
 
     sc = get_scenario("t5.2-spiral")

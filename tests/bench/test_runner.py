@@ -183,7 +183,7 @@ def test_processes_executor_keeps_every_row_when_a_worker_dies_during_recording(
     """The race of a loaded machine, forced: a worker dies while the sweep's process is
     busy writing a sibling's row. Both orders of the two workers occur (the second pair is
     listed crasher first, so the worker that ran the first sibling gets the second crasher)."""
-    import bench.runner as runner
+    import bench.runner.executors.processes as runner  # the executor that records each row
 
     if not Path(f"/proc/{os.getpid()}/stat").exists():
         pytest.skip("needs /proc to see a worker's death")
@@ -245,7 +245,7 @@ def hang_on_seed_one(spec, **kw):
 
 
 def test_isolated_serial_kills_a_hung_run(tmp_path, monkeypatch):
-    import bench.runner as runner
+    import bench.runner.limits as runner
 
     monkeypatch.setattr(runner, "HARD_GRACE", 1.0)  # hard deadline: 2 + 1 = 3 s of the worker's CPU time
     monkeypatch.setattr(runner, "WALL_BACKSTOP", 4.0)  # ... or 12 s of wall time (the blocked run)
@@ -278,7 +278,7 @@ def test_a_backend_that_keeps_timing_out_is_skipped(tmp_path):
 def test_per_step_progress_is_throttled_and_read_back(tmp_path, monkeypatch):
     """A running run reports its step to a small file the sweep polls, at most every
     STEP_REPORT_INTERVAL (no clock is asserted: the interval is made long)."""
-    import bench.runner as runner
+    import bench.runner.steps as runner
 
     monkeypatch.setattr(runner, "STEP_REPORT_INTERVAL", 3600.0)
     monkeypatch.setattr(runner, "step_file", lambda pid: str(tmp_path / f"steps-{pid}"))
@@ -295,7 +295,7 @@ def test_per_step_progress_is_throttled_and_read_back(tmp_path, monkeypatch):
 
 
 def test_progress_bar_shows_the_running_step():
-    import bench.runner as runner
+    import bench.runner.terminal as runner
     from bench.suites import RunSpec
 
     class Bar:

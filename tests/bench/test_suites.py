@@ -72,7 +72,7 @@ def test_default_suite_runs_every_table_at_full_duration(default_suite):
             assert spec is not None, (sc.name, c)
             assert spec.time_limit == S.TABLE_SETUP_ALLOWANCE + S.TABLE_STEP_BUDGET * round(sc.duration / sc.dt)
     assert ("t5.2-spiral", "nmpc_rti") in tables and ("t5.2-spiral", "nmpc") not in tables
-    thesis = S._BUILDERS["thesis"]()
+    thesis = S.suite("thesis")
     assert {("t5.2-spiral", "nmpc"), ("t5.2-spiral", "nmpc_rti")} <= {(s.scenario, s.controller) for s in thesis}
 
 
@@ -275,7 +275,7 @@ def test_lmpc_class_agrees_in_both_forms_and_two_solvers(classes):
 def test_game_classes_match_the_game_recursions(classes):
     """The team QP through a QP backend equals the team recursion (eqs. 6.11-6.24); the
     follower QP's optimum is the team input u2^t, which is what the incentive is for."""
-    from problems import game as G
+    from solvers.lq import game as G
     from problems.controllers import make_controller
     from solvers import solve
 

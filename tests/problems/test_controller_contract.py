@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 import solvers
-from problems import game as G
 from problems.controllers import CONTROLLERS, make_controller
 from problems.controllers.options import Option, OptionError
 from problems.scenarios import get_scenario
 from solvers.backends import Backend, RawSolution
+from solvers.lq import game as G
 from solvers.registry import factory
 from solvers.types import Status
 

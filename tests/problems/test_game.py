@@ -28,12 +28,12 @@ certifiably (10x the certificates) away from u2^t.
 import numpy as np
 import pytest
 
-from problems import game as G
 from problems.discrete import DiscreteModel
 from problems.reference_state import state_reference
 from problems.references import make_reference
 from problems.scenarios import ch6, get_scenario
 from problems.systems import make_system
+from solvers.lq import game as G
 from solvers.lq import solve_riccati
 from solvers.metrics import fill_accuracy
 from solvers.types import QPResult, Status, get_profile
@@ -556,6 +556,24 @@ def test_ch6_scenarios():
     assert inst.Q.shape == (26, 26) and np.allclose(np.diag(inst.Q), ch6.Q1)
     np.testing.assert_allclose(np.diag(inst.R), ch6.R11 + ch6.R12)
     np.testing.assert_allclose(np.degrees(inst.trim.cable_angles), ch6.CABLES)
+
+
+def test_game_controller_defaults_to_chapter_6s_follower_weights():
+    """J2's defaults are chapter 6's on every scenario (the controller's own constants, the
+    same values ch6's scenarios carry in their controller options), not J1's."""
+    from problems.controllers import game as game_ctl
+    from problems.controllers import make_controller
+
+    assert game_ctl.CH6_Q2 == ch6.Q2 and game_ctl.CH6_R21 == ch6.R21 and game_ctl.CH6_R22 == ch6.R22
+    assert get_scenario("t6.1-star").controller_options["game"] == {"Q2": ch6.Q2, "R21": ch6.R21,
+                                                                    "R22": ch6.R22}
+    sc = get_scenario("t5.1-eight")  # a two-quad scenario of another chapter: no game options
+    assert "game" not in sc.controller_options
+    ctl = make_controller("game", sc.build(), N=5)
+    np.testing.assert_array_equal(ctl.game.Q2[0], np.diag(ch6.Q2))
+    np.testing.assert_array_equal(ctl.game.Q2[-1], np.diag(ch6.Q2))
+    np.testing.assert_array_equal(ctl.game.R21[0], np.diag(ch6.R21))
+    np.testing.assert_array_equal(ctl.game.R22[0], np.diag(ch6.R22))
 
 
 @pytest.fixture(scope="module")

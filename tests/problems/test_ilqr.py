@@ -200,7 +200,7 @@ def test_failing_backend_is_recorded_not_raised(inst, window, broken_backends):
         m = run_metrics(inst, trace)
         assert trace.status == "completed", name
         assert m["n_failures"] >= 1 and m["failure_statuses"].startswith("error"), name
-    with pytest.raises(ValueError, match="not available"):
+    with pytest.raises(ValueError, match="unknown backend .no-such-backend.; available here"):
         make_controller("ilqr", inst, backend="no-such-backend", plan_steps=30)
 
 

@@ -2,7 +2,7 @@
 
 Typed in here (and only here) as an independent check: eqs. 3.16-3.18 (one quad, "single"
 convention) and 3.35-3.37 (two quads, "azel" convention). Entries with known typos
-(DESIGN.md; problems/models.py docstring) are checked to *differ*, so that the list of
+(DESIGN.md; the problems.models docstring) are checked to *differ*, so that the list of
 typos stays true.
 """
 import numpy as np

@@ -61,6 +61,7 @@ def test_registered_backends_and_schema():
     assert CONTROLLERS["nmpc_rti"].supported_backends([]) == [b for b in nlp if "sqpmethod+" in b or "sqp_rti" in b
                                                               or b.startswith("rti/")]
     assert "rti/riccati+piqp" in nlp and CONTROLLERS["nmpc_rti"].default_backend == "rti/riccati+piqp"
+    assert "sqp/riccati+piqp" in nlp and CONTROLLERS["nmpc"].default_backend == "sqp/riccati+piqp"
     with pytest.raises(ValueError, match="hessian"):
         CONTROLLERS["nmpc"].check_arguments(options={"hessian": "bfgs"})
     with pytest.raises(ValueError, match="unknown option"):
@@ -112,15 +113,17 @@ def test_structured_derivatives_match_casadi_ad_of_the_pre_move_model(inst):
 
 
 def test_the_first_input_is_the_one_before_the_move(inst):
-    """IPOPT, sqpmethod (piqp) and repeated RTI steps (piqp) at convergence give the plan the
-    committed code gave before the NLP family existed (PRE_MOVE_*)."""
+    """IPOPT, sqpmethod (piqp), the SQP on the LQ step (riccati+piqp) and repeated RTI steps
+    (piqp) at convergence give the plan the committed code gave before the NLP family
+    existed (PRE_MOVE_*)."""
     ip = make_controller("nmpc", inst, backend="casadi/ipopt", settings="high", **FO)
     sq = make_controller("nmpc", inst, backend="casadi/sqpmethod+piqp", settings="high")
+    lq = make_controller("nmpc", inst, backend="sqp/riccati+piqp", settings="high")
     rti = make_controller("nmpc_rti", inst, backend="casadi/sqpmethod+piqp")
-    a, b = ip(0, inst.x0), sq(0, inst.x0)
+    a, b, d = ip(0, inst.x0), sq(0, inst.x0), lq(0, inst.x0)
     for _ in range(15):
         c = rti(0, inst.x0)
-    for out, key in ((a, "ipopt"), (b, "sqp_piqp"), (c, "rti_piqp")):
+    for out, key in ((a, "ipopt"), (b, "sqp_piqp"), (d, "sqp_piqp"), (c, "rti_piqp")):
         assert out.info["fallback"] == "" and out.result.success(), (key, out.result.message)
         assert out.u[0] == pytest.approx(PRE_MOVE_FIRST[key], abs=1e-6)
         assert out.u[0] == pytest.approx(PRE_MOVE_U[0, 0], abs=1e-6)
@@ -150,7 +153,9 @@ def test_fatrop_layout_is_detected_and_reaches_ipopts_plan(inst):
 
 
 @pytest.mark.parametrize("backend,opts", [("casadi/sqpmethod+piqp", {}), ("casadi/sqpmethod+hpipm", {}),
-                                          ("casadi/sqpmethod+hpipm", {"soft": False})])
+                                          ("casadi/sqpmethod+hpipm", {"soft": False}),
+                                          ("sqp/riccati+piqp", {}), ("sqp/clarabel", {}),
+                                          ("sqp/riccati+piqp", {"soft": False})])
 def test_ipopt_and_sqp_agree(inst, backend, opts):
     """IPOPT (exact Hessian) and SQP (Gauss-Newton; hpipm given the OCP structure, soft and
     hard) reach the same KKT point, with a rotor limit and the ceiling active."""

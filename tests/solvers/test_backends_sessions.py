@@ -145,3 +145,20 @@ def test_one_lqdata_per_step_reuses_the_compiled_qp(backend):
         assert res.objective == pytest.approx(lq.cost(X, U), rel=1e-9, abs=1e-9)
     if backend == "osqp":
         assert [r.extra["update"] for r in results] == ["setup", "vectors", "vectors"]
+
+
+def test_session_observers_see_every_solve_and_are_removed_on_exit():
+    """solvers.backends.add_observer: called after each Session.solve with (session, problem,
+    result), nested observers both called, each removed when its block ends."""
+    from solvers.backends import add_observer
+
+    seen, inner = [], []
+    qp = LQData(A=np.eye(2), B=np.ones((2, 1)), Q=np.eye(2), R=np.eye(1), x0=np.ones(2), N=3).compile("sparse")
+    with open_session("clarabel") as s:
+        with add_observer(lambda sess, prob, res: seen.append((sess, prob, res))):
+            first = s.solve(qp)
+            with add_observer(lambda *a: inner.append(a)):
+                s.solve(qp)
+        s.solve(qp)  # no observer any more
+    assert len(seen) == 2 and len(inner) == 1
+    assert seen[0][0] is s and seen[0][1] is qp and seen[0][2] is first

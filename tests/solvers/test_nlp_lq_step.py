@@ -127,3 +127,38 @@ def test_nmpc_refuses_an_rti_only_backend():
     inst = get_scenario("t5.2-spiral").build()
     with pytest.raises(ValueError, match="needs an NLP backend"):
         make_controller("nmpc", inst, backend="rti/riccati+piqp", horizon=N, compiled="none")
+
+
+# ---------------------------------------------------------------- sqp/<backend>: the step iterated
+def test_sqp_converges_to_ipopts_kkt_point_from_the_far_start():
+    """``sqp/riccati+piqp`` on the Table 5.2 OCP at the far start (rows active, slacks
+    positive): converged by its own test, certified by the session's KKT residuals, at
+    IPOPT's cost and inputs; its first iterate is the Gauss-Newton step itself."""
+    ocp, problem, w0 = case()
+    ref = solvers.open_session("casadi/ipopt", "high").solve(problem, NLPWarmStart(w0))
+    assert ref.success("high"), ref.message
+    with solvers.open_session("sqp/riccati+piqp", "mid") as s:
+        res = s.solve(problem, NLPWarmStart(w0), reference=ref)
+        one = solvers.open_session("sqp/riccati+piqp", "mid", options={"max_iter": 1}).solve(problem, NLPWarmStart(w0))
+    assert res.status is Status.OPTIMAL and res.success("mid"), res.message
+    assert res.iterations > 1 and res.cost_error < 1e-6
+    np.testing.assert_allclose(ocp.unpack(res.x)[1], ocp.unpack(ref.x)[1], atol=1e-3)
+    # one iteration: not converged, said so, and not certified
+    assert one.status is Status.MAX_ITER and not one.success() and "max_iter" in one.message
+    assert one.iterations == 1
+
+
+def test_sqp_options_and_names_are_checked():
+    from solvers.nlp.lq_sqp import LQSQPBackend
+
+    with pytest.raises(ValueError, match="unknown backend"):
+        solvers.open_session("sqp/no-such-solver")
+    with pytest.raises(ValueError, match="positive integer"):
+        LQSQPBackend("sqp/riccati+piqp", solvers.PROFILES["default"], max_iter=0)
+    with pytest.raises(ValueError, match="solver_options"):
+        LQSQPBackend("sqp/riccati+piqp", solvers.PROFILES["default"], solver_options={"a": 1})
+    names = solvers.available_backends("nlp")
+    assert {"sqp/riccati+piqp", "rti/riccati+piqp"} <= set(names)
+    from problems.controllers.nmpc import _nlp_backends
+
+    assert "sqp/riccati+piqp" in _nlp_backends(rti=False) and "sqp/riccati+piqp" not in _nlp_backends(rti=True)

@@ -103,8 +103,10 @@ def test_registry_lists_the_nlp_family_and_opens_nlp_sessions():
     rti = {"rti/" + b for b in solvers.available_backends() if b.split("/")[0].split("+")[0] in
            ("riccati", "hpipm", "acados", "piqp", "clarabel", "osqp", "proxqp") and b != "riccati"}
     assert "rti/riccati+piqp" in rti
+    # sqp/<the same backends>: that step iterated to convergence (solvers.nlp.lq_sqp)
+    sqp = {"sqp/" + b[len("rti/"):] for b in rti}
     assert "osqp" in solvers.available_backends("all") and set(solvers.available_backends("nlp")) - nlp - {
-        "casadi/sqpmethod+osqp", "casadi/sqpmethod+qpoases"} - acados == rti
+        "casadi/sqpmethod+osqp", "casadi/sqpmethod+qpoases"} - acados == rti | sqp
     assert solvers.registry.is_nlp("casadi/ipopt") and not solvers.registry.is_nlp("osqp")
     with solvers.open_session("casadi/sqpmethod+piqp", "mid", options={"max_iter": 20}) as s:
         assert isinstance(s, NLPSession) and s.backend.iteration_limit == 20
@@ -125,7 +127,8 @@ def reference():
     return o, solvers.solve(instance(o), "casadi/ipopt", "high")
 
 
-BACKENDS = ["casadi/fatrop", "casadi/sqpmethod+hpipm", "casadi/sqpmethod+piqp"]
+BACKENDS = ["casadi/fatrop", "casadi/sqpmethod+hpipm", "casadi/sqpmethod+piqp", "sqp/riccati+piqp", "sqp/clarabel",
+            "sqp/hpipm"]
 
 
 def reaches_reference(o, ref, backend) -> None:

@@ -1,441 +1,17 @@
-"""Payload reference trajectories of the thesis (chapters 4, 5, 6), made feasible.
-
-Pure numpy: this module knows nothing of solvers or plants. Every reference is a
-sampled payload trajectory ``pos/vel/acc`` on ``t = k * dt`` (``dt = 0.02 s``, the
-thesis' sample time, lines 970, 1150, 1591 of ``shared/thesis/000_c8bdb83aa30415df.txt``;
-line numbers below refer to that file, the extraction is in ``docs/thesis_scenarios.md``).
-
-The printed formulas cannot be used as printed (``x* = sin(2 pi / t)`` is undefined at
-t = 0 and oscillates without bound near it; ``x* = y*`` makes the "eight" a straight
-line, lines 970, 972, 1150, 1595), and the piecewise paths (3-doors square, star,
-circle-square) are only described in words. The shapes below keep the thesis' intent
-and are feasible for a 0.5 kg quadrotor with a 0.2 kg payload (per-rotor thrust limit
-about 2.7 N, i.e. 700 rad/s, line 1158): with their defaults every reference stays
-below ``FEASIBLE_SPEED`` = 1 m/s and ``FEASIBLE_ACC`` = 1 m/s^2 (the measured peaks are
-listed in each docstring), and all are at least C1 (continuous velocity).
-
-How the derivatives are obtained
---------------------------------
-Every reference is a geometric path ``p(s)`` with analytic ``p'(s), p''(s)`` composed
-with an analytic timing law ``s(t), s'(t), s''(t)``::
-
-    pos = p(s),   vel = p'(s) s',   acc = p''(s) s'^2 + p'(s) s''
-
-so ``vel`` and ``acc`` are the exact derivatives of ``pos`` (no finite differences, no
-numerically defined segment anywhere in this module). Piecewise paths come to rest at
-their corners with a smoothstep timing law (``order`` = number of derivatives of s that
-vanish at each end: 2 = quintic minimum-jerk, 3 = septic, the default, which also zeroes
-the jerk so that the payload jerk, which drives the quadrotor attitude rate through the
-cable, stays continuous across corners).
-
-API
----
-``Reference`` (frozen) with ``window(k, n)`` and ``at(t)``; builders ``three_doors_square``,
-``eight``, ``spiral``, ``star``, ``circle_square``, ``hover``; ``REFERENCES`` registry and
-``make_reference(name, **params)`` which raises ``ValueError`` naming the bad parameter.
+"""The thesis' six reference paths (chapters 4, 5, 6), made feasible: ``three_doors_square``,
+``eight``, ``spiral``, ``star``, ``circle_square``, ``hover`` (each docstring lists its
+measured peaks).
 """
-
 from __future__ import annotations
 
-import inspect
 import math
-from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-__all__ = [
-    "DT",
-    "FEASIBLE_SPEED",
-    "FEASIBLE_ACC",
-    "Reference",
-    "smoothstep",
-    "three_doors_square",
-    "eight",
-    "spiral",
-    "star",
-    "circle_square",
-    "hover",
-    "REFERENCES",
-    "make_reference",
-]
-
-#: The thesis' sample time (0.02 s, 50 Hz; lines 970, 1150, 1591-1593).
-DT = 0.02
-#: Feasibility bounds the default references are designed (and tested) to respect.
-#: Payload speed and acceleration well below what a 0.5 kg quad with a 0.2 kg payload
-#: can produce: hover needs 6.87 N of the 10.9 N the four rotors give at 700 rad/s
-#: (f = kF w^2, kF = 6.11e-8 N/rpm^2), a lateral 1 m/s^2 tilts the thrust about 6 deg.
-FEASIBLE_SPEED = 1.0  # m/s
-FEASIBLE_ACC = 1.0  # m/s^2
-
-Evaluator = Callable[[np.ndarray], "tuple[np.ndarray, np.ndarray, np.ndarray]"]
-
-
-# --------------------------------------------------------------------------------------
-# The Reference container
-# --------------------------------------------------------------------------------------
-def _readonly(a: np.ndarray | None) -> np.ndarray | None:
-    if a is None:
-        return None
-    a = np.array(a, dtype=float, copy=True)
-    a.setflags(write=False)
-    return a
-
-
-@dataclass(frozen=True, eq=False)
-class Reference:
-    """A sampled payload reference trajectory.
-
-    Attributes
-    ----------
-    name : registry name of the shape ("eight", "spiral", ...).
-    t : (T,) sample times, ``t[k] = t[0] + k * dt``.
-    pos, vel, acc : (T, 3) payload position [m], velocity [m/s], acceleration [m/s^2];
-        ``vel`` and ``acc`` are the analytic derivatives of ``pos``.
-    dt : sample time [s].
-    waypoints : (W, 3) points the reference passes through (door centres, corners,
-        vertices, crossing points), or None; for tests and plots.
-    breaks : times where pieces of a piecewise reference join (corners), or None.
-    params : the parameters the reference was built with (for run records).
-
-    Arrays are read-only copies. Equality is identity (``eq=False``): compare arrays.
-    """
-
-    name: str
-    t: np.ndarray
-    pos: np.ndarray
-    vel: np.ndarray
-    acc: np.ndarray
-    dt: float = DT
-    waypoints: np.ndarray | None = None
-    breaks: np.ndarray | None = None
-    params: dict = field(default_factory=dict)
-    _eval: Evaluator | None = field(default=None, repr=False)
-
-    def __post_init__(self) -> None:
-        t = _readonly(np.ravel(self.t))
-        n = t.shape[0]
-        if n < 1:
-            raise ValueError("t must hold at least one sample")
-        if not (np.isfinite(self.dt) and self.dt > 0):
-            raise ValueError(f"dt must be positive and finite, got {self.dt!r}")
-        if n > 1 and np.any(np.diff(t) <= 0):
-            raise ValueError("t must be strictly increasing")
-        for name in ("pos", "vel", "acc"):
-            a = _readonly(getattr(self, name))
-            if a.shape != (n, 3):
-                raise ValueError(f"{name} must have shape ({n}, 3), got {a.shape}")
-            object.__setattr__(self, name, a)
-        object.__setattr__(self, "t", t)
-        object.__setattr__(self, "dt", float(self.dt))
-        if self.waypoints is not None:
-            w = _readonly(np.reshape(self.waypoints, (-1, 3)))
-            object.__setattr__(self, "waypoints", w)
-        if self.breaks is not None:
-            object.__setattr__(self, "breaks", _readonly(np.ravel(self.breaks)))
-        object.__setattr__(self, "params", dict(self.params))
-
-    # -- conveniences --------------------------------------------------------------
-    def __len__(self) -> int:
-        return self.t.shape[0]
-
-    @property
-    def duration(self) -> float:
-        """Time spanned by the samples, ``t[-1] - t[0]``."""
-        return float(self.t[-1] - self.t[0])
-
-    @property
-    def max_speed(self) -> float:
-        return float(np.max(np.linalg.norm(self.vel, axis=1)))
-
-    @property
-    def max_acc(self) -> float:
-        return float(np.max(np.linalg.norm(self.acc, axis=1)))
-
-    def interleaved(self) -> np.ndarray:
-        """(T, 6) ``[x, xdot, y, ydot, z, zdot]``: the first six entries of the thesis'
-        state vector (lines 420, 606), ready to be placed into x*."""
-        out = np.empty((len(self), 6))
-        out[:, 0::2] = self.pos
-        out[:, 1::2] = self.vel
-        return out
-
-    # -- receding-horizon window -----------------------------------------------------
-    def window(self, k: int, n: int, *, rest: bool = False) -> "Reference":
-        """Samples ``k .. k+n-1``; past the end the last sample is held.
-
-        Times keep advancing by ``dt`` past the end (so ``t`` stays strictly increasing);
-        ``pos``, ``vel`` and ``acc`` repeat the last sample. With ``rest=True`` the held
-        part has zero velocity and acceleration instead (a consistent hover at the last
-        point, useful when a reference ends in motion, e.g. the spiral).
-        """
-        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 0:
-            raise ValueError(f"k must be a non-negative integer, got {k!r}")
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-            raise ValueError(f"n must be a positive integer, got {n!r}")
-        last = len(self) - 1
-        j = np.arange(k, k + n)
-        idx = np.minimum(j, last)
-        past = j > last
-        t = np.where(past, self.t[last] + (j - last) * self.dt, self.t[idx])
-        pos = self.pos[idx].copy()
-        vel = self.vel[idx].copy()
-        acc = self.acc[idx].copy()
-        if rest:
-            vel[past] = 0.0
-            acc[past] = 0.0
-        t_end = float(self.t[last])
-        held = (self.pos[last].copy(), self.vel[last].copy(), self.acc[last].copy())
-        if rest:
-            held = (held[0], np.zeros(3), np.zeros(3))
-        base = self
-
-        def ev(tq: np.ndarray):
-            tq = np.asarray(tq, dtype=float)
-            p, v, a = base.at(np.minimum(tq, t_end))
-            over = tq > t_end
-            if np.any(over):
-                p, v, a = (np.array(x, copy=True) for x in (p, v, a))
-                p[over], v[over], a[over] = held
-            return p, v, a
-
-        breaks = None
-        if self.breaks is not None:
-            breaks = self.breaks[(self.breaks >= t[0]) & (self.breaks <= t[-1])]
-        return Reference(
-            name=self.name,
-            t=t,
-            pos=pos,
-            vel=vel,
-            acc=acc,
-            dt=self.dt,
-            waypoints=self.waypoints,
-            breaks=breaks,
-            params=dict(self.params, window=(int(k), int(n)), rest=bool(rest)),
-            _eval=ev,
-        )
-
-    # -- continuous-time evaluation ------------------------------------------------------
-    def at(self, t):
-        """(pos, vel, acc) at time(s) ``t``; held constant outside ``[t[0], t[-1]]``.
-
-        Uses the exact analytic evaluator when the reference has one (all builders of
-        this module); otherwise cubic Hermite interpolation of pos (with vel) and of vel
-        (with acc), and linear interpolation of acc. A scalar ``t`` gives (3,) arrays,
-        an array of shape (m,) gives (m, 3) arrays.
-        """
-        scalar = np.ndim(t) == 0
-        tq = np.atleast_1d(np.asarray(t, dtype=float))
-        if not np.all(np.isfinite(tq)):
-            raise ValueError("t must be finite")
-        tq = np.clip(tq, self.t[0], self.t[-1])
-        if self._eval is not None:
-            p, v, a = self._eval(tq)
-        else:
-            p, v, a = self._hermite(tq)
-        p, v, a = (np.asarray(x, dtype=float).reshape(-1, 3) for x in (p, v, a))
-        if scalar:
-            return p[0].copy(), v[0].copy(), a[0].copy()
-        return p, v, a
-
-    def _hermite(self, tq: np.ndarray):
-        n = len(self)
-        if n == 1:
-            rep = lambda x: np.repeat(x[:1], tq.shape[0], axis=0)  # noqa: E731
-            return rep(self.pos), rep(self.vel), rep(self.acc)
-        i = np.clip(np.searchsorted(self.t, tq, side="right") - 1, 0, n - 2)
-        t0, t1 = self.t[i], self.t[i + 1]
-        h = (t1 - t0)[:, None]
-        u = ((tq - t0) / (t1 - t0))[:, None]
-        h00 = 2 * u**3 - 3 * u**2 + 1
-        h10 = u**3 - 2 * u**2 + u
-        h01 = -2 * u**3 + 3 * u**2
-        h11 = u**3 - u**2
-
-        def herm(y, dy):
-            return h00 * y[i] + h10 * h * dy[i] + h01 * y[i + 1] + h11 * h * dy[i + 1]
-
-        p = herm(self.pos, self.vel)
-        v = herm(self.vel, self.acc)
-        a = (1 - u) * self.acc[i] + u * self.acc[i + 1]
-        return p, v, a
-
-
-# --------------------------------------------------------------------------------------
-# Parameter validation (every error names its parameter)
-# --------------------------------------------------------------------------------------
-def _real(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name} must be a real number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return value
-
-
-def _positive(name: str, value) -> float:
-    value = _real(name, value)
-    if value <= 0:
-        raise ValueError(f"{name} must be positive, got {value!r}")
-    return value
-
-
-def _nonneg(name: str, value) -> float:
-    value = _real(name, value)
-    if value < 0:
-        raise ValueError(f"{name} must be non-negative, got {value!r}")
-    return value
-
-
-def _vec(name: str, value, size: int = 3) -> np.ndarray:
-    try:
-        v = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a sequence of {size} real numbers, got {value!r}") from None
-    if v.shape != (size,):
-        raise ValueError(f"{name} must be a sequence of {size} real numbers, got {value!r}")
-    if not np.all(np.isfinite(v)):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return v
-
-
-def _order(value) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 1 <= value <= 5:
-        raise ValueError(f"order must be an integer in 1..5, got {value!r}")
-    return int(value)
-
-
-def _time_grid(duration: float, dt: float) -> np.ndarray:
-    """``t = k * dt`` for k = 0..n with ``n = floor(duration / dt)`` (the thesis' MATLAB
-    ``time = (0 : 0.02 : 30)'``, line 1591: 1501 samples for 30 s)."""
-    if dt > duration:
-        raise ValueError(f"dt must not exceed duration ({dt!r} > {duration!r})")
-    n = int(math.floor(duration / dt + 1e-9))
-    return np.arange(n + 1) * dt
-
-
-# --------------------------------------------------------------------------------------
-# Timing laws
-# --------------------------------------------------------------------------------------
-def _smoothstep_poly(order: int) -> np.polynomial.Polynomial:
-    """S_k(u) of degree 2k+1 with S(0) = 0, S(1) = 1 and derivatives 1..k zero at both
-    ends (k = 2: 10u^3 - 15u^4 + 6u^5, the minimum-jerk quintic)."""
-    k = order
-    c = np.zeros(2 * k + 2)
-    for j in range(k + 1):
-        c[k + 1 + j] = math.comb(k + j, j) * math.comb(2 * k + 1, k - j) * (-1) ** j
-    return np.polynomial.Polynomial(c)
-
-
-_POLY_CACHE: dict[int, tuple] = {}
-
-
-def _polys(order: int):
-    if order not in _POLY_CACHE:
-        s = _smoothstep_poly(order)
-        _POLY_CACHE[order] = (s, s.deriv(1), s.deriv(2), s.integ(1))
-    return _POLY_CACHE[order]
-
-
-def smoothstep(u, order: int = 3):
-    """(S, S', S'') of the order-``order`` smoothstep at ``u`` (clipped to [0, 1])."""
-    s, ds, dds, _ = _polys(_order(order))
-    u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
-    return s(u), ds(u), dds(u)
-
-
-def _ramp_warp(t: np.ndarray, tau: float, order: int):
-    """Phase s(t) whose rate s' rises smoothly from 0 to 1 over ``tau`` seconds:
-    s' = S(t/tau), s = tau * int_0^{t/tau} S, s'' = S'(t/tau)/tau; s = t - tau/2 after.
-    ``tau = 0`` is the identity (s = t)."""
-    t = np.asarray(t, dtype=float)
-    if tau <= 0:
-        return t.copy(), np.ones_like(t), np.zeros_like(t)
-    S, dS, _, IS = _polys(order)
-    u = np.clip(t / tau, 0.0, 1.0)
-    inside = t < tau
-    s = np.where(inside, tau * IS(u), t - tau * IS(1.0))
-    sd = np.where(inside, S(u), 1.0)
-    sdd = np.where(inside, dS(u) / tau, 0.0)
-    return s, sd, sdd
-
-
-def _cruise_timing(t: np.ndarray, length: float, duration: float, tau: float, order: int):
-    """Arc length s(t) from 0 (at rest) to ``length`` (at rest) in ``duration``: speed
-    v * S(t/tau) up, cruise at v, v * S((T-t)/tau) down, v = length / (T - tau)
-    (a trapezoidal speed profile whose corners are smoothstep blends)."""
-    t = np.asarray(t, dtype=float)
-    S, dS, _, IS = _polys(order)
-    T = duration
-    v = length / (T - tau)
-    s = v * (t - tau * IS(1.0))
-    sd = np.full_like(t, v)
-    sdd = np.zeros_like(t)
-    up = t < tau
-    down = t > T - tau
-    if np.any(up):
-        u = t[up] / tau
-        s[up], sd[up], sdd[up] = v * tau * IS(u), v * S(u), v * dS(u) / tau
-    if np.any(down):
-        u = np.clip((T - t[down]) / tau, 0.0, 1.0)
-        s[down], sd[down], sdd[down] = length - v * tau * IS(u), v * S(u), -v * dS(u) / tau
-    return s, sd, sdd, v
-
-
-def _rest_to_rest(t: np.ndarray, knots: np.ndarray, order: int):
-    """Piece index i and local smoothstep (S, S'/T_i, S''/T_i^2) for pieces that start
-    and end at rest between consecutive ``knots`` (times)."""
-    t = np.asarray(t, dtype=float)
-    i = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, len(knots) - 2)
-    T = knots[i + 1] - knots[i]
-    S, dS, ddS, _ = _polys(order)
-    u = np.clip((t - knots[i]) / T, 0.0, 1.0)
-    return i, S(u), dS(u) / T, ddS(u) / T**2
-
-
-def _compose(p, dp, ddp, sd, sdd):
-    sd = np.asarray(sd)[:, None]
-    sdd = np.asarray(sdd)[:, None]
-    return p, dp * sd, ddp * sd**2 + dp * sdd
-
-
-def _build(name, ev, duration, dt, waypoints=None, breaks=None, params=None) -> Reference:
-    t = _time_grid(duration, dt)
-    pos, vel, acc = ev(t)
-    return Reference(
-        name=name,
-        t=t,
-        pos=pos,
-        vel=vel,
-        acc=acc,
-        dt=dt,
-        waypoints=waypoints,
-        breaks=breaks,
-        params=params or {},
-        _eval=ev,
-    )
-
-
-def _polyline_evaluator(points: np.ndarray, knots: np.ndarray, order: int, z_rate: float = 0.0):
-    """Straight segments between ``points`` (m+1, 3), rest-to-rest at every point, the
-    segment i occupying [knots[i], knots[i+1]]. ``z_rate`` adds a steady climb
-    z += z_rate * t on top (the star's z* = 0.1 t, line 1591)."""
-
-    def ev(t):
-        t = np.asarray(t, dtype=float)
-        i, S, dS, ddS = _rest_to_rest(t, knots, order)
-        a, d = points[i], points[i + 1] - points[i]
-        pos = a + d * S[:, None]
-        vel = d * dS[:, None]
-        acc = d * ddS[:, None]
-        if z_rate:
-            pos = pos.copy()
-            pos[:, 2] += z_rate * t
-            vel[:, 2] += z_rate
-        return pos, vel, acc
-
-    return ev
+from .container import DT, Reference
+from .timing import _build, _compose, _cruise_timing, _polyline_evaluator, _ramp_warp, _rest_to_rest
+from .validation import _nonneg, _order, _positive, _real, _vec
 
 
 # --------------------------------------------------------------------------------------
@@ -444,7 +20,7 @@ def _polyline_evaluator(points: np.ndarray, knots: np.ndarray, order: int, z_rat
 def three_doors_square(
     size: float = 2.0,
     duration: float = 40.0,
-    start=(0.0, 0.0, 0.2),
+    start: ArrayLike = (0.0, 0.0, 0.2),
     z_high: float = 1.2,
     order: int = 3,
     dt: float = DT,
@@ -504,7 +80,7 @@ def eight(
     period: float = 20.0,
     duration: float = 40.0,
     z_rate: float = 0.1,
-    center=(0.0, 0.0, 0.0),
+    center: ArrayLike = (0.0, 0.0, 0.0),
     amplitude_rate: float = 0.0,
     ramp_time: float = 0.0,
     order: int = 3,
@@ -591,7 +167,7 @@ def spiral(
     period: float = 10.0,
     duration: float = 30.0,
     z_rate: float = 0.1,
-    start=(1.0, 0.0, 0.0),
+    start: ArrayLike = (1.0, 0.0, 0.0),
     clockwise: bool = False,
     ramp_time: float = 0.0,
     order: int = 3,
@@ -658,7 +234,7 @@ def star(
     inner_ratio: float = 0.25,
     duration: float = 30.0,
     z_rate: float = 0.1,
-    center=(0.0, 0.0, 0.0),
+    center: ArrayLike = (0.0, 0.0, 0.0),
     order: int = 3,
     dt: float = DT,
 ) -> Reference:
@@ -731,7 +307,7 @@ def circle_square(
     corner_radius: float = 0.5,
     duration: float = 30.0,
     z_rate: float = 0.1,
-    center=(0.0, 0.0, 0.0),
+    center: ArrayLike = (0.0, 0.0, 0.0),
     timing: str = "cruise",
     ramp_time: float = 3.0,
     order: int = 3,
@@ -851,7 +427,7 @@ def circle_square(
                   breaks=joint_times[1:-1], params=params)
 
 
-def hover(point=(0.0, 0.0, 0.0), duration: float = 10.0, dt: float = DT) -> Reference:
+def hover(point: ArrayLike = (0.0, 0.0, 0.0), duration: float = 10.0, dt: float = DT) -> Reference:
     """Constant reference: hold ``point`` for ``duration`` (regulation, trim tests)."""
     point = _vec("point", point)
     duration = _positive("duration", duration)
@@ -863,34 +439,3 @@ def hover(point=(0.0, 0.0, 0.0), duration: float = 10.0, dt: float = DT) -> Refe
 
     return _build("hover", ev, duration, dt, waypoints=point[None, :],
                   params=dict(point=tuple(point), duration=duration, dt=dt))
-
-
-# --------------------------------------------------------------------------------------
-# Registry
-# --------------------------------------------------------------------------------------
-REFERENCES: dict[str, Callable[..., Reference]] = {
-    "three_doors_square": three_doors_square,
-    "eight": eight,
-    "spiral": spiral,
-    "star": star,
-    "circle_square": circle_square,
-    "hover": hover,
-}
-
-
-def make_reference(name: str, **params) -> Reference:
-    """Build the registered reference ``name`` with keyword ``params``.
-
-    Raises ``ValueError`` for an unknown name, an unknown parameter, or a bad value
-    (the message names the parameter).
-    """
-    if not isinstance(name, str) or name not in REFERENCES:
-        raise ValueError(f"unknown reference {name!r}; known: {sorted(REFERENCES)}")
-    fn = REFERENCES[name]
-    accepted = inspect.signature(fn).parameters
-    unknown = sorted(set(params) - set(accepted))
-    if unknown:
-        raise ValueError(
-            f"unknown parameter(s) {unknown} for reference {name!r}; accepted: {list(accepted)}"
-        )
-    return fn(**params)

@@ -1,151 +1,17 @@
-"""The plant: N >= 1 quadrotors carrying one point-mass payload on taut massless cables.
-
-Built from first principles (thesis chapter 3): positions of every body as functions of the
-generalised coordinates, kinetic and potential energy (eqs. 3.4, 3.21), generalised forces
-from the input power (eqs. 3.8-3.9, 3.24), and the Euler-Lagrange equations obtained by
-CasADi automatic differentiation. No printed equation of motion is typed in here.
-
-Known typos of the printed model (the tests check the printed entries that are right):
-- single quad, eq. 3.18: f4 prints the Coriolis term as 2 L mQ sin(b) da db where the
-  model has 2 L^2 mQ cos(b) sin(b) da db (tests/problems/test_models_thesis.py);
-- two quads, eq. 3.20: rho^K printed as [ca cb, ca sb, sb] must read [ca cb, sa cb, sb];
-- two quads: Q4 (a missing cos(beta1)), f1 (mQ2 where mQ1 belongs), f5, f7, f10, f12, f13
-  (misplaced brackets, a missing dot on psi1/alpha2);
-- the printed hover A, B after eq. 3.18 do not follow from Table 4.1's parameters.
-
-Conventions (DESIGN.md):
-- q = [xP, yP, zP, then per quad K: alpha_K, beta_K, phi_K, theta_K, psi_K]; the state is
-  interleaved [q1, q1dot, q2, q2dot, ...] as in eqs. 3.11 and 3.26.
-- Z-Y-X Euler angles, R = Rz(psi) Ry(theta) Rx(phi); body rates Omega = J(eta) etadot
-  (eq. 3.3); thrust Fz along body z; body torques enter as J^T M (eq. 3.8).
-- "single" cable convention (eq. 3.2): rho = [-sin b, -cos a cos b, sin a cos b], straight
-  up at alpha = 90 deg, beta = 0. "azel" (eq. 3.20 corrected): rho = [cos a cos b,
-  sin a cos b, sin b], azimuth a and elevation b; singular for a vertical cable.
-- rho points from the payload to the quad: xi_Q = xi_P + L rho.
-- An optional disturbance w = [force on payload (3), force on quad 1 (3), ...] (world
-  frame, N) enters through its power like the inputs.
+"""The plant :class:`PayloadSystem` (the derivation and conventions are in
+:mod:`problems.models`' docstring) and the zero-order-hold discretisation :func:`zoh`.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from functools import cached_property
-from typing import Iterator, Sequence
+from typing import Any, Sequence
 
 import casadi as ca
 import numpy as np
 import scipy.linalg
 
-CONVENTIONS = ("single", "azel")
-
-# Table 4.1 of the thesis.
-TABLE_4_1 = dict(
-    quad_mass=0.5,
-    inertia=(4.4e-3, 4.4e-3, 8.8e-3),
-    cable_length=1.0,
-    payload_mass=0.2,
-    g=9.81,
-    arm=0.17,
-)
-
-
-@dataclass(frozen=True)
-class QuadParams:
-    """One quadrotor: mass (kg), principal inertia (kg m^2), cable length (m), arm (m)."""
-
-    mass: float = TABLE_4_1["quad_mass"]
-    inertia: tuple[float, float, float] = TABLE_4_1["inertia"]
-    cable_length: float = TABLE_4_1["cable_length"]
-    arm: float = TABLE_4_1["arm"]
-
-    def __post_init__(self) -> None:
-        _require_positive("quad_mass", self.mass)
-        _require_positive("cable_length", self.cable_length)
-        _require_positive("arm", self.arm)
-        if len(self.inertia) != 3:
-            raise ValueError(f"inertia must have 3 entries (Ix, Iy, Iz), got {self.inertia!r}")
-        for name, v in zip(("Ix", "Iy", "Iz"), self.inertia):
-            _require_positive(f"inertia {name}", v)
-
-
-@dataclass
-class Trim:
-    """A hover equilibrium; unpacks as ``x_eq, u_eq = system.trim()``."""
-
-    x: np.ndarray
-    u: np.ndarray
-    tensions: np.ndarray  # (N,) cable tensions (N)
-    cable_angles: np.ndarray  # (N, 2) alpha, beta in the system's convention
-    residual: float  # max |xdot(x, u)|
-
-    def __iter__(self) -> Iterator[np.ndarray]:
-        yield self.x
-        yield self.u
-
-
-def _require_positive(name: str, value: float) -> None:
-    if not np.isfinite(value) or value <= 0:
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-
-
-def _per_quad(name: str, value, n: int) -> list:
-    """Broadcast a scalar (or a tuple for inertia) to n quads, or check a per-quad sequence."""
-    if name == "inertia":
-        arr = np.asarray(value, dtype=float)
-        if arr.shape == (3,):
-            return [tuple(arr)] * n
-        if arr.shape == (n, 3):
-            return [tuple(row) for row in arr]
-        raise ValueError(f"inertia must be (3,) or ({n}, 3), got shape {arr.shape}")
-    if np.ndim(value) == 0:
-        return [float(value)] * n
-    if len(value) != n:
-        raise ValueError(f"{name} must be a scalar or have one entry per quad ({n}), got {len(value)}")
-    return [float(v) for v in value]
-
-
-def cable_direction(convention: str, alpha, beta, lib=np):
-    """Unit vector from payload to quad for cable angles in the given convention."""
-    sa, ca_, sb, cb = lib.sin(alpha), lib.cos(alpha), lib.sin(beta), lib.cos(beta)
-    if convention == "single":
-        comps = [-sb, -ca_ * cb, sa * cb]
-    elif convention == "azel":
-        comps = [ca_ * cb, sa * cb, sb]
-    else:
-        raise ValueError(f"unknown cable convention {convention!r}; choose one of {CONVENTIONS}")
-    return ca.vertcat(*comps) if lib is ca else np.array(comps)
-
-
-def cable_angles_of(convention: str, rho: np.ndarray) -> tuple[float, float]:
-    """Inverse of cable_direction: (alpha, beta) for a unit direction rho."""
-    rho = np.asarray(rho, dtype=float) / np.linalg.norm(rho)
-    if convention == "single":
-        return float(np.arctan2(rho[2], -rho[1])), float(-np.arcsin(np.clip(rho[0], -1, 1)))
-    if convention == "azel":
-        return float(np.arctan2(rho[1], rho[0])), float(np.arcsin(np.clip(rho[2], -1, 1)))
-    raise ValueError(f"unknown cable convention {convention!r}; choose one of {CONVENTIONS}")
-
-
-def rotation(phi, theta, psi, lib=np):
-    """Z-Y-X rotation body -> world, R = Rz(psi) Ry(theta) Rx(phi)."""
-    cf, sf, ct, st, cp, sp = (lib.cos(phi), lib.sin(phi), lib.cos(theta), lib.sin(theta),
-                              lib.cos(psi), lib.sin(psi))
-    rows = [
-        [cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
-        [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
-        [-st, ct * sf, ct * cf],
-    ]
-    if lib is ca:
-        return ca.vertcat(*[ca.horzcat(*r) for r in rows])
-    return np.array(rows)
-
-
-def euler_rate_jacobian(phi, theta, lib=np):
-    """J(eta) of eq. 3.3: body rates Omega = J etadot."""
-    cf, sf, ct, st = lib.cos(phi), lib.sin(phi), lib.cos(theta), lib.sin(theta)
-    rows = [[1, 0, -st], [0, cf, sf * ct], [0, -sf, cf * ct]]
-    if lib is ca:
-        return ca.vertcat(*[ca.horzcat(*r) for r in rows])
-    return np.array(rows, dtype=float)
+from .geometry import cable_angles_of, cable_direction, euler_rate_jacobian, rotation
+from .params import CONVENTIONS, TABLE_4_1, QuadParams, Trim, _per_quad, _require_positive
 
 
 class PayloadSystem:
@@ -197,13 +63,13 @@ class PayloadSystem:
 
     # ---- presets -------------------------------------------------------------------
     @classmethod
-    def single(cls, **kwargs) -> "PayloadSystem":
+    def single(cls, **kwargs: Any) -> "PayloadSystem":
         """One quad, Table 4.1, "single" cable convention (thesis section 3.2)."""
         kwargs.setdefault("convention", "single")
         return cls(1, **kwargs)
 
     @classmethod
-    def two(cls, convention: str = "azel", **kwargs) -> "PayloadSystem":
+    def two(cls, convention: str = "azel", **kwargs: Any) -> "PayloadSystem":
         """Two quads, Table 4.1 for each (thesis section 3.3); "azel" or "single" convention."""
         return cls(2, convention=convention, **kwargs)
 
@@ -212,11 +78,13 @@ class PayloadSystem:
 
     @property
     def name(self) -> str:
+        """A short label, e.g. "2quad-azel" (number of quads and cable convention)."""
         return f"{self.n_quads}quad-{self.convention}"
 
     # ---- names and indices ------------------------------------------------------------
     @cached_property
     def coordinate_names(self) -> list[str]:
+        """The names of the generalised coordinates q, in order (xP, yP, zP, alpha1, ...)."""
         names = ["xP", "yP", "zP"]
         for k in range(1, self.n_quads + 1):
             names += [f"alpha{k}", f"beta{k}", f"phi{k}", f"theta{k}", f"psi{k}"]
@@ -224,6 +92,7 @@ class PayloadSystem:
 
     @cached_property
     def state_names(self) -> list[str]:
+        """The state names, interleaved as the state: each coordinate, then its rate ("d" + name)."""
         out = []
         for c in self.coordinate_names:
             out += [c, f"d{c}"]
@@ -231,6 +100,7 @@ class PayloadSystem:
 
     @cached_property
     def input_names(self) -> list[str]:
+        """The input names per quad: thrust Fz and body torques Mx, My, Mz."""
         return [f"{n}{k}" for k in range(1, self.n_quads + 1) for n in ("Fz", "Mx", "My", "Mz")]
 
     def q_index(self, name: str) -> int:
@@ -247,6 +117,7 @@ class PayloadSystem:
         return x[..., 0::2], x[..., 1::2]
 
     def join_state(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """The interleaved state from (q, qdot) (inverse of ``split_state``); works on batches."""
         q, qd = np.asarray(q, float), np.asarray(qd, float)
         x = np.empty(q.shape[:-1] + (self.nx,))
         x[..., 0::2], x[..., 1::2] = q, qd
@@ -352,7 +223,7 @@ class PayloadSystem:
             raise ValueError(f"w contains NaN or inf: {w}")
         return w
 
-    def xdot(self, x, u, w=None) -> np.ndarray:
+    def xdot(self, x: np.ndarray, u: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
         """Continuous-time dynamics; x (nx,) or a batch (B, nx) with u (B, nu)."""
         x, u = self._check_x(x), self._check_u(u)
         w = self._check_w(w, x.shape[:-1])
@@ -365,55 +236,57 @@ class PayloadSystem:
         return np.asarray(fn(x.T, np.broadcast_to(u, (batch, self.nu)).T,
                              np.broadcast_to(w, (batch, self.nw)).T)).T
 
-    def mass_matrix(self, x) -> np.ndarray:
+    def mass_matrix(self, x: np.ndarray) -> np.ndarray:
         """M(q) = d2T/dqdot2."""
         x = self._check_x(x)
         return np.asarray(self.f_mass_rhs(x, np.zeros(self.nu), np.zeros(self.nw))[0])
 
-    def rhs(self, x, u, w=None) -> np.ndarray:
+    def rhs(self, x: np.ndarray, u: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
         """f(q, qdot, u) of M(q) qddot = f."""
         x, u = self._check_x(x), self._check_u(u)
         return np.asarray(self.f_mass_rhs(x, u, self._check_w(w))[1]).ravel()
 
-    def generalised_force(self, x, u, w=None) -> np.ndarray:
+    def generalised_force(self, x: np.ndarray, u: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+        """Generalised forces Q = d(input power)/d(qdot) of the inputs and disturbance (eq. 3.9)."""
         x, u = self._check_x(x), self._check_u(u)
         return np.asarray(self.f_generalised_force(x, u, self._check_w(w))).ravel()
 
-    def energy(self, x) -> tuple[float, float]:
+    def energy(self, x: np.ndarray) -> tuple[float, float]:
         """Kinetic and potential energy (J)."""
         T, U = self.f_energy(self._check_x(x))
         return float(T), float(U)
 
-    def input_power(self, x, u, w=None) -> float:
+    def input_power(self, x: np.ndarray, u: np.ndarray, w: np.ndarray | None = None) -> float:
         """Power delivered by thrusts, torques and the disturbance forces (W)."""
         x, u = self._check_x(x), self._check_u(u)
         return float(self.f_power(x, u, self._check_w(w)))
 
-    def positions(self, x) -> tuple[np.ndarray, np.ndarray]:
+    def positions(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Payload position (3,) and quad positions (N, 3)."""
         pos = np.asarray(self.f_positions(self._check_x(x)))
         return pos[:, 0], pos[:, 1:].T
 
-    def velocities(self, x) -> tuple[np.ndarray, np.ndarray]:
+    def velocities(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Payload velocity (3,) and quad velocities (N, 3) in the world frame."""
         vel = np.asarray(self.f_velocities(self._check_x(x)))
         return vel[:, 0], vel[:, 1:].T
 
-    def accelerations(self, x, u, w=None) -> tuple[np.ndarray, np.ndarray]:
+    def accelerations(self, x: np.ndarray, u: np.ndarray, w: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
         """Payload acceleration (3,) and quad accelerations (N, 3) in the world frame."""
         x, u = self._check_x(x), self._check_u(u)
         acc = np.asarray(self.f_accelerations(x, u, self._check_w(w)))
         return acc[:, 0], acc[:, 1:].T
 
-    def cable_directions(self, x) -> np.ndarray:
+    def cable_directions(self, x: np.ndarray) -> np.ndarray:
         """(N, 3) unit vectors from the payload to each quad."""
         return np.asarray(self.f_cable_directions(self._check_x(x))).T
 
-    def thrust_directions(self, x) -> np.ndarray:
+    def thrust_directions(self, x: np.ndarray) -> np.ndarray:
         """(N, 3) body z axes in the world frame."""
         return np.asarray(self.f_thrust_directions(self._check_x(x))).T
 
-    def tensions(self, x, u, w=None) -> np.ndarray:
+    def tensions(self, x: np.ndarray, u: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
         """Cable tensions (N): the cable force along rho on each quad, from its own Newton law.
 
         A negative value means the cable would have to push: the taut-cable model is then
@@ -422,7 +295,7 @@ class PayloadSystem:
         return np.asarray(self.f_tensions(self._check_x(x), self._check_u(u), self._check_w(w))).ravel()
 
     # ---- linearisation -------------------------------------------------------------------
-    def linearize(self, x, u, dt: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def linearize(self, x: np.ndarray, u: np.ndarray, dt: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Jacobians A = df/dx, B = df/du by AD; with dt, the exact zero-order-hold pair.
 
         ZOH: [[Ad, Bd], [0, I]] = expm([[A, B], [0, 0]] dt); the affine term of a
@@ -435,7 +308,8 @@ class PayloadSystem:
         _require_positive("dt", dt)
         return zoh(A, B, dt)
 
-    def affine_discretize(self, x, u, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def affine_discretize(self, x: np.ndarray, u: np.ndarray, dt: float
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Exact ZOH discretisation of the linearisation about any (x, u), not only a trim:
         x_{k+1} ~ Ad x_k + Bd u_k + cd with cd from the drift f(x,u) - A x - B u."""
         A, B = self.linearize(x, u)
@@ -468,7 +342,8 @@ class PayloadSystem:
                                                         ["x", "u", "w", "dt"], ["xnext"])
         return fn
 
-    def step(self, x, u, dt: float, *, substeps: int = 4, w=None) -> np.ndarray:
+    def step(self, x: np.ndarray, u: np.ndarray, dt: float, *, substeps: int = 4,
+             w: np.ndarray | None = None) -> np.ndarray:
         """Integrate the nonlinear plant over dt with u held constant (RK4, `substeps` steps)."""
         x, u = self._check_x(x), self._check_u(u)
         _require_positive("dt", dt)
@@ -495,7 +370,8 @@ class PayloadSystem:
             out[k] = cable_angles_of(self.convention, rho)
         return out
 
-    def trim(self, cable_angles=None, yaw=0.0, payload_position=(0.0, 0.0, 0.0)) -> Trim:
+    def trim(self, cable_angles: np.ndarray | None = None, yaw: float | np.ndarray = 0.0,
+             payload_position: Sequence[float] | np.ndarray = (0.0, 0.0, 0.0)) -> Trim:
         """Hover equilibrium with the given cable angles ((N, 2), this system's convention),
         yaw per quad (scalar or (N,)) and payload position. Unpacks as (x_eq, u_eq).
 

@@ -1,0 +1,166 @@
+"""Problems (runs comparable across backends), backend kinds and families, and the
+per-problem solver comparison tables (section "Solver comparison per scenario")."""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from bench.report.cells import _e, _f, _int, _is_nan, _ms, _num0, md_table
+from bench.report.drawing import _Context
+from bench.report.runs import _uses_backend, _wall, rank_key
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+PROBLEM_KEYS = ("scenario", "controller", "settings", "horizon", "duration", "n_steps_requested", "seed", "repeat")
+
+
+def problems(df: "pd.DataFrame") -> "list[pd.DataFrame]":
+    """Groups of runs of optimisation-based controllers comparable across backends."""
+    import pandas as pd
+
+    if not len(df):
+        return []
+    d = df[[_uses_backend(c) for c in df["controller"]]].copy()
+    if not len(d):
+        return []
+    for k in PROBLEM_KEYS:
+        if k not in d:
+            d[k] = np.nan
+    keyed = d.assign(_key=["|".join("" if _is_nan(r.get(k)) else str(r.get(k)) for k in PROBLEM_KEYS)
+                           for _, r in d.iterrows()])
+    groups = []
+    for _, g in keyed.groupby("_key", sort=False):
+        groups.append(g.drop(columns="_key").reset_index(drop=True))
+    return [g for g in groups if len(g) and isinstance(g, pd.DataFrame)]
+
+
+def _problem_title(g) -> str:
+    r = g.iloc[0]
+    bits = [f"{r['scenario']} / {r['controller']}", f"profile {r.get('settings')}"]
+    if not _is_nan(r.get("horizon")):
+        bits.append(f"N = {int(float(r['horizon']))}")
+    if not _is_nan(r.get("duration")):
+        bits.append(f"T = {float(r['duration']):g} s")
+    if not _is_nan(r.get("n_steps_requested")):
+        bits.append(f"{int(float(r['n_steps_requested']))} steps")
+    if not _is_nan(r.get("seed")) and float(r["seed"]):
+        bits.append(f"seed {int(float(r['seed']))}")
+    if not _is_nan(r.get("repeat")) and float(r["repeat"]):
+        bits.append(f"repeat {int(float(r['repeat']))}")
+    return ", ".join(bits)
+
+
+def comparison_table(g: "pd.DataFrame") -> str:
+    """One problem's runs, a row per backend: outcome, plant-level constraint satisfaction and
+    slack, per-step solve times, setup, overhead, iterations, worst residuals."""
+    order = sorted(g.iterrows(), key=lambda ir: rank_key(ir[1], _wall(ir[1], "median")))
+    rows = []
+    for _, r in order:
+        failed = _int(r.get("n_failures"))
+        if failed and not _is_nan(r.get("n_solve_steps")):
+            failed += f" of {_int(r.get('n_solve_steps'))}"
+        if not _is_nan(r.get("failure_statuses")) and r.get("failure_statuses"):
+            failed += f" ({r.get('failure_statuses')})"
+        claims = "" if _is_nan(r.get("solve_statuses")) else str(r.get("solve_statuses"))
+        rows.append([r.get("backend") or "(default)", r.get("status"), _steps(r), failed, claims,
+                     _f(r.get("rmse_x")), _f(r.get("rmse_y")), _f(r.get("rmse_z")),
+                     _e(r.get("max_state_violation")), _e(r.get("max_input_violation")), _e(r.get("slack_max")),
+                     _ms(r.get("solve_time_median")), _ms(r.get("solve_time_p95")), _ms(r.get("solve_time_max")),
+                     _ms(_wall(r, "median")), _ms(_wall(r, "max")),
+                     _ms(r.get("setup_time")), _ms(r.get("overhead_median")), _f(r.get("iterations_median"), ".0f"),
+                     _e(r.get("primal_residual_max")), _e(r.get("dual_residual_max")),
+                     _e(r.get("duality_gap_max")), _e(r.get("cost_error_max"))])
+    return md_table(["backend", "status", "steps", "failed solves (suite)", "solver statuses", "rmse x",
+                     "rmse y", "rmse z",
+                     "state viol", "input viol", "slack max", "solve med (ms)", "p95 (ms)", "max (ms)",
+                     "wall med (ms)", "wall max (ms)", "setup (ms)", "overhead med (ms)", "iters med",
+                     "primal res", "dual res", "gap", "cost err"], rows)
+
+
+def _steps(r) -> str:
+    """Steps run, and of how many planned when the run stopped early."""
+    n, planned = _int(r.get("n_steps")), r.get("n_steps_planned")
+    req = r.get("n_steps_requested")
+    target = req if not _is_nan(req) else planned
+    return n if _is_nan(target) or _int(target) == n else f"{n} of {_int(target)}"
+
+
+def refused(row: "pd.Series | dict") -> bool:
+    """A run that failed before its first control step: the controller refused the backend
+    or could not be set up with it (listed under Failures, left out of the aggregates)."""
+    return row.get("status") in ("error", "crashed") and _num0(row.get("n_steps")) == 0
+
+
+def backend_kind(name: str) -> str:
+    """"qp", "lq" or "nlp" (``solvers.registry.accepts``); a backend not installed here is
+    judged by its name."""
+    from solvers.registry import accepts
+
+    try:
+        return accepts(name)
+    except Exception:
+        nlp = ("casadi/ipopt", "casadi/fatrop", "casadi/sqpmethod", "acados/sqp", "rti/", "sqp/")
+        lq = ("riccati", "hpipm", "acados/hpipm")
+        return "nlp" if name.startswith(nlp) else "lq" if name.startswith(lq) else "qp"
+
+
+KIND_GROUPS = (("QP and LQ", frozenset({"qp", "lq"}), "qp"), ("NLP", frozenset({"nlp"}), "nlp"))
+NATIVE_QP = ("osqp", "piqp", "proxqp", "clarabel")
+
+
+def family(name: str) -> str:
+    """The family a backend is plotted with: its interface (cvxpy, qpsolvers, casadi conic,
+    native QP), the structure-exploiting LQ solvers, or the NLP interfaces."""
+    kind = backend_kind(name)
+    prefix = name.split("/", 1)[0] if "/" in name else ""
+    if kind == "lq":
+        return "LQ (structure-exploiting)"
+    if kind == "nlp":
+        return f"{prefix or name} NLP"
+    if name in NATIVE_QP:
+        return "native QP"
+    return {"cvxpy": "cvxpy", "qpsolvers": "qpsolvers", "casadi": "casadi conic"}.get(prefix, prefix or "other")
+
+
+def _of_kinds(groups, kinds):
+    """Each group reduced to its runs of backend ``kinds`` (None: all)."""
+    if kinds is None:
+        return list(groups)
+    return [g[[backend_kind(b or "") in kinds for b in g["backend"]]].reset_index(drop=True) for g in groups]
+
+
+def _comparable(groups):
+    """The groups with the refused runs dropped."""
+    out = []
+    for g in groups:
+        keep = [not refused(r) for _, r in g.iterrows()]
+        out.append(g[keep].reset_index(drop=True))
+    return out
+
+
+def section_comparison(c: _Context) -> str:
+    """One table per problem: every backend's outcome, times and residuals."""
+    md = ["## Solver comparison per scenario\n",
+          "Sorted by the fraction of failed solves (a run that did not complete counts as 100 %), then "
+          "median per-step wall time. *steps*: control steps run (of those "
+          "planned, when the run stopped early); *failed solves (suite)*: steps whose solve failed by the "
+          "suite's verdict (the solve was not verified at the run's accuracy profile, or a fallback input "
+          "was applied), of the steps that solved, by category: the solver's status, *optimal_unverified* "
+          "where the solver claimed optimal and the check refused the answer, *fallback*; *solver "
+          "statuses*: what the solver claimed, per step; "
+          "*state viol* / *input viol*: the worst excursion of the plant trajectory beyond the scenario's "
+          "state bounds (m or rad) and of the applied rotor thrusts beyond their limits (N); *slack max*: "
+          "the largest soft-constraint slack any plan used (MPC; empty where the controller has none). "
+          "*solve* is the time the solver reports "
+          "(as each backend reads it: a modelling layer can misreport it), *wall* the whole solve call the "
+          "controller waits for (solver + modelling layer), *setup* the controller's one-off setup, "
+          "*overhead* the median of wall minus solver time. Residuals and cost error are the worst over "
+          "the run's steps. Times are summed over a step's solves (ILQR iterates several).\n"]
+    if not c.groups:
+        md.append("No optimisation-based controller in this store.\n")
+    for g in c.groups:
+        md.append(f"### {_problem_title(g)}\n")
+        md.append(comparison_table(g) + "\n")
+    return "\n".join(md)

@@ -1,0 +1,97 @@
+"""Input validation shared by the LQ modules: float conversion, stage stacks, symmetry/PSD
+checks and move blocks (see docs/lq.md).
+"""
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+
+
+_SYM_TOL = 1e-9  # relative tolerance of the symmetry and PSD checks
+
+
+def _float_array(name: str, val: Any) -> np.ndarray:
+    try:
+        a = np.array(val, dtype=float)  # always a copy: we never alias the caller's data
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: cannot be converted to a float array ({exc})") from None
+    return a
+
+
+def _check_finite(name: str, a: np.ndarray, allow_inf: bool = False) -> None:
+    bad = np.isnan(a) if allow_inf else ~np.isfinite(a)
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        what = "NaN" if allow_inf else "non-finite"
+        raise ValueError(f"{name}: {what} entry {a[idx]!r} at index {idx}")
+
+
+def _stages(name: str, val: Any, tail: tuple, n: int, allow_inf: bool = False) -> np.ndarray:
+    """``val`` as an (n,) + tail stack: accepts the time-invariant ``tail`` shape or the stack."""
+    a = _float_array(name, val)
+    if a.shape == tail:
+        a = np.ascontiguousarray(np.broadcast_to(a, (n,) + tail))
+    elif a.shape != (n,) + tail:
+        raise ValueError(
+            f"{name}: expected shape {tail} (time-invariant) or {(n,) + tail} (one per stage), "
+            f"got {a.shape}"
+        )
+    _check_finite(name, a, allow_inf)
+    return a
+
+
+def _check_sym_psd(name: str, M: np.ndarray, psd: bool = True) -> np.ndarray:
+    """Check a stack (..., n, n) for symmetry (and PSD); return it exactly symmetrised."""
+    if M.shape[-1] == 0:
+        return M
+    scale = max(1.0, float(np.max(np.abs(M))))
+    asym = np.abs(M - np.swapaxes(M, -1, -2))
+    if asym.max() > _SYM_TOL * scale:
+        idx = tuple(int(i) for i in np.unravel_index(np.argmax(asym), asym.shape))
+        raise ValueError(f"{name}: not symmetric (|M - M'| = {asym.max():.3g} at index {idx})")
+    M = 0.5 * (M + np.swapaxes(M, -1, -2))
+    if psd:
+        uniq = M if M.ndim == 2 else M[_unique_stages(M)]
+        lam = np.linalg.eigvalsh(uniq)
+        if lam.min() < -_SYM_TOL * scale:
+            raise ValueError(
+                f"{name}: not positive semidefinite (smallest eigenvalue {lam.min():.3g})"
+            )
+    return M
+
+
+def _unique_stages(M: np.ndarray) -> np.ndarray:
+    """Indices of a representative set of stages (all stages unless they are all equal)."""
+    if M.shape[0] > 1 and np.array_equal(M, np.broadcast_to(M[0], M.shape)):
+        return np.array([0])
+    return np.arange(M.shape[0])
+
+
+def _normalize_blocks(blocks: Sequence[int] | None, N: int) -> tuple[int, ...] | None:
+    if blocks is None:
+        return None
+    try:
+        b = tuple(int(n) for n in blocks)
+    except (TypeError, ValueError):
+        raise ValueError(f"blocks: expected a sequence of positive ints, got {blocks!r}") from None
+    if any(n <= 0 for n in b) or any(float(n) != float(m) for n, m in zip(b, blocks)):
+        raise ValueError(f"blocks: block lengths must be positive integers, got {list(blocks)}")
+    if sum(b) != N:
+        raise ValueError(f"blocks: lengths must sum to N = {N}, they sum to {sum(b)}")
+    if all(n == 1 for n in b):
+        return None  # trivial blocking
+    return b
+
+
+def blocks_for_control_horizon(N: int, Nc: int) -> list[int]:
+    """Move blocks of a control horizon: Nc - 1 free single moves, the last held to N.
+
+    ``blocks_for_control_horizon(900, 120) == [1] * 119 + [781]`` (thesis chapter 5).
+    """
+    N, Nc = int(N), int(Nc)
+    if N < 1:
+        raise ValueError(f"N: must be >= 1, got {N}")
+    if not 1 <= Nc <= N:
+        raise ValueError(f"Nc: control horizon must satisfy 1 <= Nc <= N = {N}, got {Nc}")
+    return [1] * (Nc - 1) + [N - Nc + 1]
