@@ -52,10 +52,11 @@ from bench.runner.slot import describe_exit
 from bench.runner.steps import STEP_REPORT_INTERVAL, read_step, step_file
 from bench.runner.sweep import FINISHED_OK, SweepResult, pending, run_sweep
 from bench.runner.terminal import summary_table
-from bench.runner.zygote import THREAD_DEFAULTS, ZYGOTE_START_TIMEOUT
+from bench.runner.threads import THREAD_DEFAULTS, limited_blas_threads
+from bench.runner.zygote import ZYGOTE_START_TIMEOUT
 
 __all__ = ["DEFAULT_SETUP_ALLOWANCE", "DEFAULT_STEP_ALLOWANCE", "FINISHED_OK", "HARD_GRACE", "PLUGINS_ENV",
-           "RUN_STATUSES", "STEP_REPORT_INTERVAL", "THREAD_DEFAULTS", "WALL_BACKSTOP", "ZYGOTE_START_TIMEOUT",
+           "RUN_STATUSES", "STEP_REPORT_INTERVAL", "THREAD_DEFAULTS", "limited_blas_threads", "WALL_BACKSTOP", "ZYGOTE_START_TIMEOUT",
            "RunTimeout", "SweepResult", "Watchdog", "_Deadline", "describe_exit", "execute_run", "failed_row",
            "hard_deadline", "load_plugins", "pending", "planned_steps", "process_cpu_time", "read_step",
            "run_deadline", "run_sweep", "run_watchdog", "step_file", "summary_table", "trace_arrays"]

@@ -15,6 +15,7 @@ import numpy as np
 
 from bench.runner.limits import _Deadline, _limit, planned_steps
 from bench.runner.steps import _STEPS, _Steps
+from bench.runner.threads import limited_blas_threads
 from bench.suites import RunSpec
 
 if TYPE_CHECKING:
@@ -29,8 +30,15 @@ def execute_run(spec: RunSpec | dict, *, time_limit: float | None = None,
     """Run one spec; never raises for a failing run. Returns {"row": dict, "trace": arrays|None}.
 
     This is the function every executor calls (in-process, in a worker process, or as a
-    Dask task), so the three give the same rows.
+    Dask task), so the three give the same rows; BLAS runs with one thread unless the
+    environment says otherwise (:mod:`bench.runner.threads`).
     """
+    with limited_blas_threads():
+        return _execute_run(spec, time_limit=time_limit, keep_trace=keep_trace)
+
+
+def _execute_run(spec: RunSpec | dict, *, time_limit: float | None, keep_trace: bool) -> dict:
+    """:func:`execute_run`'s body."""
     if isinstance(spec, dict):
         spec = RunSpec.from_dict(spec)
     t0, c0 = time.perf_counter(), time.process_time()

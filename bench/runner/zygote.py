@@ -31,8 +31,8 @@ from typing import Any
 from bench.runner.plugins import load_plugins
 from bench.runner.run import execute_run
 from bench.runner.steps import _STEPS, step_file
+from bench.runner.threads import THREAD_DEFAULTS
 
-THREAD_DEFAULTS = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 _HEADER = struct.Struct("!Q")
 ZYGOTE_START_TIMEOUT = 300.0  # s for the zygote's imports (a few seconds here)
 
