@@ -110,6 +110,7 @@ class LQSQPBackend(LQStepBackend):
             ta = time.perf_counter()
             ev = self.evaluate(*ocp.unpack(w)[:2])
             tot["t_wall_jacobian"] += time.perf_counter() - ta
+            f0, v0 = ocp.cost(w, p), ocp.violation(w, ocp.constraint_values(w, p, ev[0], ev[2]))
             it = 0
             for it in range(1, self.iteration_limit + 1):
                 sol, st, err = self.gauss_newton_step(problem, NLPWarmStart(w), evals=ev)
@@ -117,28 +118,28 @@ class LQSQPBackend(LQStepBackend):
                     tot[key] += float(st.get(key, 0.0) or 0.0)
                 tot["qp_iter_count"] += int(st.get("qp_iter_count") or 0)
                 if sol is None or not self._qp_verified(st):
-                    status = st.get("status", Status.ERROR) if st.get("status") is not Status.OPTIMAL else Status.ERROR
+                    claimed = st.get("status")  # a claimed optimum that failed verification: an error
+                    status = claimed if claimed not in (None, Status.OPTIMAL) else Status.ERROR
                     message = f"iteration {it}: the step's QP failed ({err or st.get('return_status', '')})"
                     break
                 d = sol["x"] - w
                 mu = max(mu, 1.1 * max(np.max(np.abs(sol["lam_g"]), initial=0.0),
                                        np.max(np.abs(sol["lam_x"]), initial=0.0)))
-                f0 = ocp.cost(w, p)
-                v0 = ocp.violation(w, ocp.constraint_values(w, p, ev[0], ev[2]))
-                slope = 0.5 * (ocp.cost(w + d, p) - ocp.cost(w - d, p)) - mu * v0
+                f_full = ocp.cost(sol["x"], p)
+                slope = 0.5 * (f_full - ocp.cost(w - d, p)) - mu * v0
                 alpha = 1.0
                 for ls in range(SQP_MAX_ITER_LS + 1):
                     wt = sol["x"] if ls == 0 else w + alpha * d
                     ta = time.perf_counter()
                     evt = self.evaluate(*ocp.unpack(wt)[:2])
                     tot["t_wall_jacobian"] += time.perf_counter() - ta
-                    ft = ocp.cost(wt, p)
+                    ft = f_full if ls == 0 else ocp.cost(wt, p)
                     vt = ocp.violation(wt, ocp.constraint_values(wt, p, evt[0], evt[2]))
                     if ft + mu * vt <= f0 + mu * v0 + ARMIJO * alpha * slope or ls == SQP_MAX_ITER_LS:
                         break
                     alpha *= BACKTRACK
                     n_bt += 1
-                w, ev = wt, evt
+                w, ev, f0, v0 = wt, evt, ft, vt  # the accepted point's stage values and merit terms
                 lam_g += alpha * (sol["lam_g"] - lam_g)
                 lam_x += alpha * (sol["lam_x"] - lam_x)
                 pr, du, gap, f = ocp.kkt_residuals(w, p, lam_g, lam_x)
