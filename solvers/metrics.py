@@ -49,19 +49,45 @@ def _gap_solution(sol: qpsolvers.Solution) -> qpsolvers.Solution:
     return out
 
 
-_T: dict = {}
+class _Stacked:
+    """The products fill_accuracy needs from one problem's matrices, as two sparse
+    products: ``K = [P; A; G]`` (P x, A x, G x at once) and ``L = [P, A', G']`` (the dual
+    residual's P x + A'y + G'z at once). Building them costs O(nnz); a closed loop
+    hands over the same matrix objects every step, so they are cached per object
+    (``_stacked``). Measured (LMPC QP, N = 50, 1800 variables): 175 -> 85 us per call."""
+
+    def __init__(self, P: sp.spmatrix, A: sp.spmatrix | None, G: sp.spmatrix | None) -> None:
+        self.refs = tuple(None if M is None else weakref.ref(M) for M in (P, A, G))
+        self.data = tuple(None if M is None else M.data.copy() for M in (P, A, G))
+        mats = [M for M in (P, A, G) if M is not None]
+        self.K = sp.vstack(mats, format="csr")
+        self.L = sp.hstack([P] + [M.T for M in (A, G) if M is not None], format="csr")
+        self.n_a = 0 if A is None else A.shape[0]
+
+    def holds(self, P: sp.spmatrix, A: sp.spmatrix | None, G: sp.spmatrix | None) -> bool:
+        """Whether these are the same objects with the same values (in-place writes show)."""
+        for ref, data, M in zip(self.refs, self.data, (P, A, G)):
+            if (ref is None) != (M is None):
+                return False
+            if M is not None and (ref() is not M or not np.array_equal(data, M.data)):
+                return False
+        return True
 
 
-def _transpose(M):
-    """M.T as CSR, cached per matrix object (by id, with a weak reference to tell a reused id)
-    while its values stay (checked against a copy: in-place writes invalidate it)."""
-    hit = _T.get(id(M))
-    if hit is None or hit[0]() is not M or not np.array_equal(hit[1], M.data):
-        if len(_T) > 64:
-            _T.clear()
-        hit = (weakref.ref(M), M.data.copy(), M.T.tocsr())
-        _T[id(M)] = hit
-    return hit[2]
+_CACHE: dict = {}
+
+
+def _stacked(P, A, G) -> _Stacked | None:
+    """The cached :class:`_Stacked` of sparse (P, A, G), or None if one of them is dense."""
+    if not sp.issparse(P) or any(M is not None and not sp.issparse(M) for M in (A, G)):
+        return None
+    key = (id(P), id(A), id(G))
+    hit = _CACHE.get(key)
+    if hit is None or not hit.holds(P, A, G):
+        if len(_CACHE) > 32:
+            _CACHE.clear()
+        hit = _CACHE[key] = _Stacked(P, A, G)
+    return hit
 
 
 def fill_accuracy(
@@ -74,10 +100,10 @@ def fill_accuracy(
 
     qpsolvers' definitions (``qpsolvers.Solution.primal_residual``, ``dual_residual``,
     ``duality_gap``; rows with an infinite h left out of the gap as ``_gap_solution``
-    does), evaluated here directly: one product with each matrix, the transposes of A and G
-    cached per matrix object (``_transpose``), so a closed loop pays about half of what
-    building them and qpsolvers' Solution cost per solve. ``objective`` is 1/2 x'Px + q'x +
-    ``offset``. Without a finite ``x`` everything stays NaN; without complete duals the
+    does), evaluated here directly: for sparse matrices two products with stacked
+    operators cached per matrix object (:class:`_Stacked`), so a closed loop pays a
+    fraction of what qpsolvers' Solution costs per solve. ``objective`` is 1/2 x'Px + q'x
+    + ``offset``. Without a finite ``x`` everything stays NaN; without complete duals the
     dual residual and duality gap stay NaN, which ``QPResult.success`` treats as "certify
     by cost error instead".
     """
@@ -85,13 +111,23 @@ def fill_accuracy(
     if x is None or x.shape != problem.q.shape or not np.all(np.isfinite(x)):
         return res
     P, q, G, h, A, b, lb, ub = problem.P, problem.q, problem.G, problem.h, problem.A, problem.b, problem.lb, problem.ub
-    Px = P @ x
-    res.objective = float(0.5 * x @ Px + q @ x) + offset
+    ops = _stacked(P, A, G)
+    n = x.size
+    if ops is not None:
+        Kx = ops.K @ x
+        Px, Ax, Gx = Kx[:n], Kx[n:n + ops.n_a], Kx[n + ops.n_a:]
+    else:
+        Px = P @ x
+        Ax = None if A is None else A @ x
+        Gx = None if G is None else G @ x
+    qx = float(q @ x)
+    xPx = float(x @ Px)
+    res.objective = 0.5 * xPx + qx + offset
     parts = [0.0]
     if G is not None:
-        parts.append(float(np.max(G @ x - h)))
+        parts.append(float(np.max(Gx - h)))
     if A is not None:
-        parts.append(float(np.max(np.abs(A @ x - b))))
+        parts.append(float(np.max(np.abs(Ax - b))))
     if lb is not None:
         parts.append(float(np.max(lb - x)))
     if ub is not None:
@@ -100,20 +136,24 @@ def fill_accuracy(
     complete = not ((A is not None and res.y is None) or (G is not None and res.z is None)
                     or ((lb is not None or ub is not None) and res.z_box is None))
     if complete:
-        r = Px + q
-        if A is not None:
-            r += (_transpose(A) if sp.issparse(A) else A.T) @ res.y
-        if G is not None:
-            r += (_transpose(G) if sp.issparse(G) else G.T) @ res.z
+        if ops is not None:
+            r = ops.L @ np.concatenate([x] + [v for M, v in ((A, res.y), (G, res.z)) if M is not None])
+        else:
+            r = Px.copy()
+            if A is not None:
+                r += A.T @ res.y
+            if G is not None:
+                r += G.T @ res.z
+        r += q
         if res.z_box is not None and (lb is not None or ub is not None):
             r += res.z_box
         res.dual_residual = float(np.max(np.abs(r))) if r.size else 0.0
-        gap = float(x @ Px + q @ x)
+        gap = xPx + qx
         if A is not None:
             gap += float(b @ res.y)
         if G is not None:
             fin = np.isfinite(h)
-            gap += float(h[fin] @ res.z[fin])
+            gap += float(h @ res.z) if fin.all() else float(h[fin] @ res.z[fin])
         if res.z_box is not None and (lb is not None or ub is not None):
             zb = res.z_box
             if lb is not None:

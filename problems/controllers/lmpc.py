@@ -209,7 +209,10 @@ class LMPCController(Controller):
                                 "form": self.form, "k": k}
         ok = self.accept(res)
         if ok:
-            X, U = ocp.unpack(res.x, self.form, x=x)
+            if res.extra.get("form") == self.form and "X" in res.extra:  # the session unpacked it
+                X, U = res.extra["X"] + ocp.x_trim, res.extra["U"] + ocp.u_trim
+            else:
+                X, U = ocp.unpack(res.x, self.form, x=x)
             ok = bool(np.all(np.isfinite(U)))
         if ok:
             self._plan, self._plan_k, self._last_ok = (X, U), k, res

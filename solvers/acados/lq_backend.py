@@ -278,7 +278,10 @@ class AcadosLQBackend(Backend):
         Z = np.zeros((nx, nu))
         W = np.stack([np.block([[lq.Q[k], Z], [Z.T, lq.R[k]]]) for k in range(N)])
         WN = lq.Q[N]
-        self._W, self._Wpinv = (W, WN), (np.linalg.pinv(W), np.linalg.pinv(WN))
+        Wp, WNp = np.linalg.pinv(W), np.linalg.pinv(WN)
+        self._Wpinv = (Wp, WNp)
+        # g is in the range of W iff (I - W W^+) g = 0: the check of _set_vectors, one product
+        self._Wnull = (np.eye(nx + nu) - np.matmul(W, Wp), np.eye(nx) - WN @ WNp)
         for k in range(N + 1):
             h.cost(k, b"W", column_major(W[k] if k < N else WN))
         ulb, uub = _sided(lq.u_lb, -1, (N, nu)), _sided(lq.u_ub, 1, (N, nu))
@@ -315,14 +318,14 @@ class AcadosLQBackend(Backend):
     def _set_vectors(self, lq: Any) -> None:
         """x0, the references for q, r, and the dynamics' parameters (when they changed)."""
         h, N, nx = self._h, lq.N, lq.nx
-        (W, WN), (Wp, WNp) = self._W, self._Wpinv
+        (Wp, WNp), (Z, ZN) = self._Wpinv, self._Wnull
         g = np.concatenate([lq.q[:N], lq.r], axis=1)
-        y, yN = -np.einsum("kij,kj->ki", Wp, g), -WNp @ lq.q[N]
-        res = np.einsum("kij,kj->ki", W, y) + g
-        res[0, :nx] = 0.0  # x_0 is fixed: its cost term is a constant
-        res = max(float(np.max(np.abs(res))), float(np.max(np.abs(WN @ yN + lq.q[N]))))
+        y, yN = -np.matmul(Wp, g[:, :, None])[:, :, 0], -WNp @ lq.q[N]
+        off = np.abs(np.matmul(Z, g[:, :, None])[:, :, 0])  # the part of g outside W's range
+        off[0, :nx] = 0.0  # x_0 is fixed: its cost term is a constant
+        res = max(float(off.max()), float(np.max(np.abs(ZN @ lq.q[N]))))
         if res > 1e-9 * max(1.0, float(np.max(np.abs(g))), float(np.max(np.abs(lq.q[N])))):
-            k = int(np.argmax(np.abs(np.einsum("kij,kj->ki", W, y) + g)[1:].max(axis=1))) + 1
+            k = int(np.argmax(off[1:].max(axis=1))) + 1
             raise ValueError(f"acados/hpipm: a linear cost term [q_k; r_k] (e.g. k = {k}) is not in the range "
                              "of blkdiag(Q_k, R_k), which acados' least-squares cost needs; use hpipm or a QP "
                              "backend for this problem")
@@ -356,7 +359,7 @@ class AcadosLQBackend(Backend):
         t1 = time.perf_counter()
         code = self._h.solve()
         solve_time = time.perf_counter() - t1
-        stat = self._solver.get_stats("statistics")
+        stat = self._h.statistics()
         qp_status, qp_iter = int(stat[1, -1]), int(stat[2, -1])
         text, status = _QP_STATUS.get(qp_status, (f"HPIPM status {qp_status}", Status.ERROR))
         if code not in (0, 2) and status is Status.OPTIMAL:

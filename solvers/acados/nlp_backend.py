@@ -306,16 +306,16 @@ class AcadosNLPBackend:
         t1 = time.perf_counter()
         w, lam_g, lam_x = self._read(ocp)
         name, status = _STATUS.get(code, (f"acados status {code}", Status.ERROR))
-        s = self._solver
-        n_it = int(s.get_stats("sqp_iter")[0])
-        table = s.get_stats("statistics")  # SQP: QP status and iterations in rows 5, 6; RTI: 1, 2
+        h = self._h
+        n_it = h.stat_int("sqp_iter")
+        table = h.statistics()  # SQP: QP status and iterations in rows 5, 6; RTI: 1, 2
         qrow = 5 if self.kind == "sqp" else 1
         qp_iters = table[qrow + 1, 1:] if self.kind == "sqp" else table[qrow + 1, :]
         stats = {"return_status": name, "status": status, "success": status is Status.OPTIMAL,
                  "unified_return_status": _UNIFIED.get(status, "SOLVER_RET_UNKNOWN"),
                  "iter_count": 1 if self.kind == "sqp_rti" else n_it, "t_wall_total": t1 - t0,
-                 "t_wall_QP": float(s.get_stats("time_qp")[0]), "t_wall_jacobian": float(s.get_stats("time_lin")[0]),
-                 "acados_time_tot": float(s.get_stats("time_tot")[0]), "acados_status": code,
+                 "t_wall_QP": h.stat_float("time_qp"), "t_wall_jacobian": h.stat_float("time_lin"),
+                 "acados_time_tot": h.stat_float("time_tot"), "acados_status": code,
                  "qp_iter_count": int(np.sum(qp_iters)),
                  "qp_status": int(table[qrow, -1]) if table.shape[1] > (self.kind == "sqp") else 0}
         return {"x": w, "lam_g": lam_g, "lam_x": lam_x}, stats

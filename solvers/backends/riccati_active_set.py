@@ -13,6 +13,7 @@ from scipy.linalg.lapack import dpotrf, dpotrs, dpstrf
 MAX_ITER = 150  # active-set iterations before the QP backend takes over
 MAX_ROWS = 600  # working-set rows beyond which the dense dual system is not attempted
 CACHE_BYTES = 256 * 2**20  # row responses kept per factorisation
+GATHER_MAX = 2**20  # entries of cached responses combined by a gemv; beyond: one solve
 
 
 class _Rows:
@@ -182,12 +183,21 @@ class _Responses:
         """(len(cols), len(at)): g_i' T_j for j in ``cols`` (cached), i in ``at``."""
         return self.images[self.slot[cols][:, None], at]
 
-    def combine(self, weights: np.ndarray, cols: np.ndarray) -> np.ndarray:
-        """sum_j weights_j g_i' T_j for every row i (cols cached). The responses of cols
-        are gathered first: a gemv over all cached ones is larger than OpenBLAS' threading
-        threshold and, measured on 2 loaded cores, 100x slower (22 ms against 0.14 ms for
-        41 of 400 cached rows, N = 50)."""
-        return weights @ self.images[self.slot[cols]] if cols.size else 0.0
+    def combine(self, weights: np.ndarray, cols: np.ndarray, factor: Any, rows: "_Rows") -> np.ndarray:
+        """sum_j weights_j g_i' T_j for every row i (cols cached). Few cached responses: a
+        gemv over them, gathered first (a gemv over all cached ones is larger than
+        OpenBLAS' threading threshold and, measured on 2 loaded cores, 100x slower: 22 ms
+        against 0.14 ms for 41 of 400 cached rows, N = 50). Many: T(weights) = sum_j
+        weights_j T_j is itself the response to the combined linear cost, one solve with
+        the factor, whose cost does not grow with the working set (measured at N = 900,
+        330 working rows of 15,000: the gather and gemv 9.2 ms, the solve 2.5 ms)."""
+        if not cols.size:
+            return 0.0
+        if cols.size * self.images.shape[1] <= GATHER_MAX:
+            return weights @ self.images[self.slot[cols]]
+        q, r = rows.inject(cols, weights)
+        X, U, _ = factor.solve(np.zeros(rows.nx), q[:, 0], r[:, 0])
+        return rows.values(X[:, None], U[:, None])[:, 0]
 
 
 class _DualActiveSet:
@@ -273,7 +283,7 @@ class _DualActiveSet:
                     continue
             fresh[:] = False
             W = np.concatenate([F, C])
-            v = v0 + resp.combine(mu[W], W)
+            v = v0 + resp.combine(mu[W], W, self.factor, rows)
             viol = ~free & ~cap & (v > eps)
             release = cap & (v < -eps)
             if not viol.any() and not release.any():

@@ -82,3 +82,18 @@ def test_move_blocking_and_unrepresentable_costs_are_refused_with_a_reason():
         Q[2] = np.diag([1.0, 1.0, 1.0, 1.0, 0.0])  # q_2 has a component Q_2 cannot produce
         res = s.solve(dataclasses.replace(lq, Q=Q))
         assert res.status is Status.ERROR and "range" in res.message
+
+
+def test_the_handles_statistics_equal_the_templates():
+    """``Handle.statistics``/``stat_int``/``stat_float`` (one declared C getter) read what
+    acados_template's ``get_stats`` reads, and the reported QP iterations are its."""
+    inst = get_scenario("t5.1-spiral").build()
+    lq = LQTracking(inst, 10).lq_at(0, inst.x0)
+    with session() as s:
+        res = s.solve(lq)
+        backend = s._backend
+        h, template = backend._h, backend._solver
+        np.testing.assert_array_equal(h.statistics(), template.get_stats("statistics"))
+        assert h.stat_int("sqp_iter") == int(template.get_stats("sqp_iter")[0])
+        assert h.stat_float("time_tot") == float(template.get_stats("time_tot")[0]) > 0.0
+        assert res.iterations == int(template.get_stats("statistics")[2, -1]) > 0

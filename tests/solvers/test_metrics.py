@@ -75,3 +75,30 @@ def test_cost_error_is_relative_above_one_absolute_below():
     assert tiny.cost_error == pytest.approx(0.5)  # divided by max(1, |f_ref|) = 1
     shifted = fill_accuracy(result([0.0]), qpsolvers.Problem(np.eye(1), np.zeros(1)), offset=2.0)
     assert shifted.objective == 2.0
+
+
+def test_stacked_sparse_products_equal_qpsolvers_and_see_in_place_writes():
+    """The sparse path (stacked operators cached per matrix object) gives qpsolvers' own
+    residuals (``qpsolvers.Solution``) and the dense path's, also after the matrices'
+    values are changed in place (the cache must not serve the old operator)."""
+    dense, known = kkt_qp(12, 5, 3, seed=7, dense=True)
+    problem = qpsolvers.Problem(sp.csc_matrix(dense.P), dense.q, sp.csc_matrix(dense.G), dense.h,
+                                sp.csc_matrix(dense.A), dense.b, dense.lb, dense.ub)
+    rng = np.random.default_rng(0)
+    x, y, z, zb = (v + 0.01 * rng.standard_normal(v.shape) for v in (known.x, known.y, known.z, known.z_box))
+    for step in range(2):
+        fast = fill_accuracy(result(x, y, z, z_box=zb), problem)
+        slow = fill_accuracy(result(x, y, z, z_box=zb), dense)
+        sol = qpsolvers.Solution(problem)
+        sol.x, sol.y, sol.z, sol.z_box, sol.found = x, y, z, zb, True
+        h_finite = np.isfinite(problem.h)
+        for mine in (fast, slow):
+            assert mine.primal_residual == pytest.approx(sol.primal_residual(), rel=1e-12, abs=1e-14)
+            assert mine.dual_residual == pytest.approx(sol.dual_residual(), rel=1e-12, abs=1e-14)
+        assert fast.duality_gap == pytest.approx(slow.duality_gap, rel=1e-12, abs=1e-14)
+        if h_finite.all():
+            assert fast.duality_gap == pytest.approx(sol.duality_gap(), rel=1e-12, abs=1e-14)
+        for M, D in ((problem.P, dense.P), (problem.A, dense.A), (problem.G, dense.G)):
+            M.data *= 1.5  # in place: same objects, new values
+            D *= 1.5
+    assert step == 1

@@ -15,6 +15,7 @@ from problems.lq_tracking import LQTracking
 from problems.scenarios import get_scenario
 from solvers import registry
 from solvers.backends import Session
+from solvers.backends import riccati_active_set as active_set
 from solvers.backends.clarabel_native import ClarabelBackend
 from solvers.backends.piqp_native import PiqpBackend
 from solvers.backends.riccati_screen import RiccatiScreenBackend
@@ -150,9 +151,13 @@ def test_lmpc_qp_equals_clarabel_on_and_off_the_reference(instances, name, N):
         assert paths[1] in ("active_set", "qp")
 
 
-def test_lmpc_active_set_path_on_the_eight():
+@pytest.mark.parametrize("gather_max", [active_set.GATHER_MAX, 0])
+def test_lmpc_active_set_path_on_the_eight(monkeypatch, gather_max):
     """From the eight's far start (N = 50) the rotor limits bind: the dual active set
-    answers, with nonzero multipliers on the rotor rows, equal to Clarabel."""
+    answers, with nonzero multipliers on the rotor rows, equal to Clarabel; whether the
+    row values are combined from the cached responses or by one solve with the factor
+    (``GATHER_MAX`` = 0, the path of long horizons)."""
+    monkeypatch.setattr(active_set, "GATHER_MAX", gather_max)
     inst = get_scenario("t5.1-eight").build()
     lq = LQTracking(inst, 50).lq_at(0, inst.x0)
     with session(RiccatiScreenBackend, "riccati+piqp", "high") as s:
