@@ -52,17 +52,25 @@ def _gap_solution(sol: qpsolvers.Solution) -> qpsolvers.Solution:
 class _Stacked:
     """The products fill_accuracy needs from one problem's matrices, as two sparse
     products: ``K = [P; A; G]`` (P x, A x, G x at once) and ``L = [P, A', G']`` (the dual
-    residual's P x + A'y + G'z at once). Building them costs O(nnz); a closed loop
-    hands over the same matrix objects every step, so they are cached per object
-    (``_stacked``). Measured (LMPC QP, N = 50, 1800 variables): 175 -> 85 us per call."""
+    residual's P x + A'y + G'z at once). A closed loop hands over the same matrix objects
+    every step, so they are cached per object (``_stacked``); building them costs far more
+    than the products save (2 ms for the LMPC QP, N = 50), so only matrices seen twice with
+    the same values are stacked: rows relinearised every step (t5.2's tension rows, the
+    time-varying MPC) keep the separate products. Measured (LMPC QP, N = 50, 1800
+    variables): 175 -> 85 us per call."""
 
     def __init__(self, P: sp.spmatrix, A: sp.spmatrix | None, G: sp.spmatrix | None) -> None:
         self.refs = tuple(None if M is None else weakref.ref(M) for M in (P, A, G))
         self.data = tuple(None if M is None else M.data.copy() for M in (P, A, G))
+        self.K: sp.spmatrix | None = None
+        self.L: sp.spmatrix | None = None
+        self.n_a = 0 if A is None else A.shape[0]
+
+    def stack(self, P: sp.spmatrix, A: sp.spmatrix | None, G: sp.spmatrix | None) -> None:
+        """Build K and L (on the second sighting of the same values)."""
         mats = [M for M in (P, A, G) if M is not None]
         self.K = sp.vstack(mats, format="csr")
         self.L = sp.hstack([P] + [M.T for M in (A, G) if M is not None], format="csr")
-        self.n_a = 0 if A is None else A.shape[0]
 
     def holds(self, P: sp.spmatrix, A: sp.spmatrix | None, G: sp.spmatrix | None) -> bool:
         """Whether these are the same objects with the same values (in-place writes show)."""
@@ -78,7 +86,8 @@ _CACHE: dict = {}
 
 
 def _stacked(P, A, G) -> _Stacked | None:
-    """The cached :class:`_Stacked` of sparse (P, A, G), or None if one of them is dense."""
+    """The stacked operators of sparse (P, A, G) if they were seen before with the same
+    values, else None (dense matrices, a first sighting, or values changed since)."""
     if not sp.issparse(P) or any(M is not None and not sp.issparse(M) for M in (A, G)):
         return None
     key = (id(P), id(A), id(G))
@@ -86,7 +95,10 @@ def _stacked(P, A, G) -> _Stacked | None:
     if hit is None or not hit.holds(P, A, G):
         if len(_CACHE) > 32:
             _CACHE.clear()
-        hit = _CACHE[key] = _Stacked(P, A, G)
+        _CACHE[key] = _Stacked(P, A, G)
+        return None
+    if hit.K is None:
+        hit.stack(P, A, G)
     return hit
 
 
@@ -100,8 +112,9 @@ def fill_accuracy(
 
     qpsolvers' definitions (``qpsolvers.Solution.primal_residual``, ``dual_residual``,
     ``duality_gap``; rows with an infinite h left out of the gap as ``_gap_solution``
-    does), evaluated here directly: for sparse matrices two products with stacked
-    operators cached per matrix object (:class:`_Stacked`), so a closed loop pays a
+    does), evaluated here directly: for sparse matrices that recur unchanged two products
+    with stacked operators cached per matrix object (:class:`_Stacked`), else one product
+    per matrix (the transpose of a CSC or CSR matrix is a view), so a closed loop pays a
     fraction of what qpsolvers' Solution costs per solve. ``objective`` is 1/2 x'Px + q'x
     + ``offset``. Without a finite ``x`` everything stays NaN; without complete duals the
     dual residual and duality gap stay NaN, which ``QPResult.success`` treats as "certify

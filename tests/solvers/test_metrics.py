@@ -5,6 +5,7 @@ import qpsolvers
 import scipy.sparse as sp
 
 from solvers import QPResult, Status
+from solvers import metrics
 from solvers.metrics import fill_accuracy, kkt_qp
 
 
@@ -78,17 +79,22 @@ def test_cost_error_is_relative_above_one_absolute_below():
 
 
 def test_stacked_sparse_products_equal_qpsolvers_and_see_in_place_writes():
-    """The sparse path (stacked operators cached per matrix object) gives qpsolvers' own
-    residuals (``qpsolvers.Solution``) and the dense path's, also after the matrices'
-    values are changed in place (the cache must not serve the old operator)."""
+    """The sparse paths (separate products on a first sighting, stacked operators cached
+    per matrix object once the same values recur) give qpsolvers' own residuals
+    (``qpsolvers.Solution``) and the dense path's, also after the matrices' values are
+    changed in place (the cache must not serve the old operator)."""
     dense, known = kkt_qp(12, 5, 3, seed=7, dense=True)
     problem = qpsolvers.Problem(sp.csc_matrix(dense.P), dense.q, sp.csc_matrix(dense.G), dense.h,
                                 sp.csc_matrix(dense.A), dense.b, dense.lb, dense.ub)
     rng = np.random.default_rng(0)
     x, y, z, zb = (v + 0.01 * rng.standard_normal(v.shape) for v in (known.x, known.y, known.z, known.z_box))
     for step in range(2):
+        first = fill_accuracy(result(x, y, z, z_box=zb), problem)  # a first sighting: separate products
+        assert metrics._stacked(problem.P, problem.A, problem.G) is not None  # now seen twice: stacked
         fast = fill_accuracy(result(x, y, z, z_box=zb), problem)
         slow = fill_accuracy(result(x, y, z, z_box=zb), dense)
+        for name in ("primal_residual", "dual_residual", "duality_gap", "objective"):
+            assert getattr(first, name) == pytest.approx(getattr(fast, name), rel=1e-12, abs=1e-14)
         sol = qpsolvers.Solution(problem)
         sol.x, sol.y, sol.z, sol.z_box, sol.found = x, y, z, zb, True
         h_finite = np.isfinite(problem.h)
