@@ -22,59 +22,9 @@ Time limits: IPOPT's max_wall_time; every backend reports a solve that overran t
 limit as ``time_limit`` (sqpmethod and fatrop have no time-limit option, so theirs is a
 verdict after the fact; hard limits come from the harness' worker process).
 
-Backends and why their options are what they are (measured on the suite's NMPC problems,
-two quads, N = 50, unless said otherwise):
-
-- ``casadi/ipopt``: interior point (MUMPS) with the OCP's structured Jacobian and, by
-  default, the exact Hessian (compiled per-stage Hessians of lam'F); adaptive barrier,
-  warm-started (warm_start_init_point, bound pushes 1e-9, bound_relax_factor 0 so that
-  the returned point satisfies the bounds exactly). Gauss-Newton is available
-  (``hessian="gauss-newton"``) but far from the reference the problem is a large-residual
-  one (the costates reach 1e3-1e4) and IPOPT with it hit max_iter on the first steps.
-- ``casadi/fatrop``: structure-exploiting interior point. CasADi's interface detects the
-  OCP structure itself (stage-wise variables, gap rows first, equality flags) and takes no
-  user derivatives ("Unknown option: hess_lag"): it gets the NLP written with an external
-  F that carries the compiled Jacobian and Hessian (``MultipleShootingOCP.nlp_ad``), so
-  CasADi's AD of the NLP runs compiled code (before: 98 % of fatrop's time was CasADi's AD
-  of the MX graph). No multiplier warm start exists (fatrop 1.1.8 has no
-  warm_start_init_point and CasADi passes it the primal guess only), so a shifted guess is
-  started by a second instance with a small barrier (``FATROP_WARM``; measured at N = 20
-  from a converged shifted plan: 9 -> 5, 26 -> 13, 186 -> 14 iterations on three steps).
-  Not usable on the Table 5.2 NMPC (two quads, N = 50; fatrop 1.1.8, CasADi 3.8.2): every
-  solve hits max_iter. Measured on t5.2-spiral: step 0 from the plan, primal feasible
-  (inf_pr 1e-10) by iteration 29, then at mu ~ 2e-6 fatrop's Riccati factorisation reports
-  the barrier KKT indefinite on every iteration and the inertia correction climbs to
-  delta_w ~ 30-300; the regularised steps creep (inf_du 5e-3 after 201 iterations, 22.6 s,
-  19.1 s of it the Hessian). Step 1 from IPOPT's converged step 0, shifted: the same from
-  mu = 1e-6 (inf_du 1.7e-2 after 60 iterations). Not curvature: the Hessian fatrop gets
-  equals ``hess_lag``'s to 2e-14, the reduced Hessian at fatrop's last iterate is positive
-  definite (smallest eigenvalue 0.01) and IPOPT started there converges in 5 iterations
-  without regularisation; fatrop fails the same way on the convex QP (linear model, no
-  tension rows: delta_w ~ 100 at mu = 1e-7), the rotor-thrust rows lo <= G u <= hi (G
-  mixes the inputs, columns 0.25-10.2) trigger it most (the QP without them: 67
-  iterations), a shorter horizon helps (the QP at N = 10: 15). No option cures it (tried:
-  tol, mu_init, barrier_tol_factor, mu decrease factors, mu_allow_fast_monotone_decrease,
-  tau_min, bound_push/frac, delta_w0, delta_wmin, kappa_wmin, kappa_wplusem, linsol_*;
-  bound_relax_factor is not exposed by CasADi), nor do soft=False, rho = 100 or no tension
-  rows. Nor does rescaling the inputs: diagonal column scaling of G changes nothing (its
-  columns are orthogonal), the rotor thrusts as the decision variables (u = G^-1 v, the
-  rows become bounds) cure the QP without state bounds (14 iterations, IPOPT's optimum)
-  and move the QP's failure from N > 25 to N > 35, but N = 50 and the NMPC still stall at
-  mu ~ 1e-7 with the inertia correction on (fatrop and IPOPT part ways on hard problems:
-  meco-group/fatrop#16). The Hessian through ``nlp_ad`` also costs 95 ms per evaluation
-  against 8.8 ms for ``hess_lag``'s mapped call.
-- ``casadi/sqpmethod+<qp>``: CasADi's SQP, Gauss-Newton Hessian by default (convex QPs),
-  damped by its line search on the L1 merit with at most ``SQP_MAX_ITER_LS`` = 5
-  backtracks (steps >= 0.33: full steps 2-cycle far from the reference, 30 backtracks
-  stall on the Maratos-inflated merit), at most ``SQP_MAX_ITER`` iterations. QP plugins
-  (``QP_PLUGINS``, measured on the constrained NMPC QPs): hpipm (given the OCP structure),
-  piqp, osqp, qpoases work (qpoases, an active-set method on the whole horizon, is exact
-  but slow at this size: from the t5.2 far start three SQP iterations of the two-quad
-  N = 50 NMPC took over 4 minutes, so its Table 5.2 loops do not finish); unusable: qrqp
-  (claims success with a state bound violated by 0.05 when state bounds and rotor rows are
-  both present), highs (stalls inside sqpmethod:
-  Search_Direction_Becomes_Too_Small), proxqp (claims PRIMAL_INFEASIBLE), daqp (returns
-  zeros), ipqp (Non_Regular_Sensitivities), superscs (25-150 s per QP).
+Why each backend's options are what they are, with the measurements behind them (and why
+``casadi/fatrop``, ``casadi/sqpmethod+osqp`` and ``+qpoases`` do not finish the Table 5.2
+NMPC loops): docs/nlp.md.
 """
 from __future__ import annotations
 
