@@ -8,10 +8,15 @@ the LDL mass-matrix solve, the suite's model) in the virtual machine and compile
 compiled cases builds the stage library (tens of seconds; cached on disk after)."""
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
 N = 50
+#: an RTI step slower than this (s) gets 3 rounds instead of 10 (casadi/sqpmethod+qpoases:
+#: over a minute per step on this machine, which made this case alone take over 10 minutes)
+SLOW_STEP = 5.0
 
 
 @pytest.fixture(scope="module")
@@ -75,4 +80,8 @@ def test_rti_step(benchmark, spiral, backend):
     warm = NLPWarmStart(start.x, start.y, start.z_box)
     benchmark.group = "nmpc-rti/two"
     benchmark.extra_info.update(backend=backend, path_rows=int(ctl.ocp.nh))
-    benchmark.pedantic(ctl.session.rti_step, args=(problem, warm), rounds=10, iterations=1, warmup_rounds=1)
+    t0 = time.perf_counter()
+    ctl.session.rti_step(problem, warm)  # the warm-up round, timed to size the rounds
+    slow = time.perf_counter() - t0 > SLOW_STEP
+    benchmark.extra_info["rounds_reduced"] = slow
+    benchmark.pedantic(ctl.session.rti_step, args=(problem, warm), rounds=3 if slow else 10, iterations=1)
