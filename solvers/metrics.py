@@ -6,7 +6,6 @@ that two backends are compared on the same numbers.
 """
 from __future__ import annotations
 
-import copy
 import math
 import weakref
 
@@ -29,24 +28,6 @@ def _duals_complete(problem: qpsolvers.Problem, res: QPResult) -> bool:
         or (problem.G is not None and res.z is None)
         or ((problem.lb is not None or problem.ub is not None) and res.z_box is None)
     )
-
-
-def _gap_solution(sol: qpsolvers.Solution) -> qpsolvers.Solution:
-    """The solution with rows of infinite h left out of the duality gap.
-
-    qpsolvers skips infinite entries of lb and ub in the gap but not of h, where
-    inf * 0 makes it NaN; a row G_i x <= inf is no constraint, so it is skipped the same
-    way (a nonzero multiplier on it still shows in the dual residual).
-    """
-    h = sol.problem.h
-    if h is None or np.isfinite(h).all():
-        return sol
-    finite = np.isfinite(h)
-    out = copy.copy(sol)
-    out.problem = copy.copy(sol.problem)
-    out.problem.h = np.where(finite, h, 0.0)
-    out.z = np.where(finite, sol.z, 0.0)
-    return out
 
 
 class _Stacked:
@@ -111,14 +92,15 @@ def fill_accuracy(
     """Set ``objective``, residuals, duality gap and ``cost_error`` of ``res`` in place.
 
     qpsolvers' definitions (``qpsolvers.Solution.primal_residual``, ``dual_residual``,
-    ``duality_gap``; rows with an infinite h left out of the gap as ``_gap_solution``
-    does), evaluated here directly: for sparse matrices that recur unchanged two products
-    with stacked operators cached per matrix object (:class:`_Stacked`), else one product
-    per matrix (the transpose of a CSC or CSR matrix is a view), so a closed loop pays a
-    fraction of what qpsolvers' Solution costs per solve. ``objective`` is 1/2 x'Px + q'x
-    + ``offset``. Without a finite ``x`` everything stays NaN; without complete duals the
-    dual residual and duality gap stay NaN, which ``QPResult.success`` treats as "certify
-    by cost error instead".
+    ``duality_gap``; rows G_i x <= inf are left out of the gap as qpsolvers leaves out
+    infinite lb and ub: they are no constraint), evaluated here directly: for sparse
+    matrices that recur unchanged two products with stacked operators cached per matrix
+    object (:class:`_Stacked`), else one product per matrix (the transpose of a CSC or CSR
+    matrix is a view), so a closed loop pays a fraction of what qpsolvers' Solution costs
+    per solve. ``objective`` is 1/2 x'Px + q'x + ``offset``. Without a finite ``x``
+    everything stays NaN; without complete duals (:func:`_duals_complete`) the dual
+    residual and duality gap stay NaN, which ``QPResult.success`` treats as "certify by
+    cost error instead".
     """
     x = res.x
     if x is None or x.shape != problem.q.shape or not np.all(np.isfinite(x)):
@@ -146,9 +128,7 @@ def fill_accuracy(
     if ub is not None:
         parts.append(float(np.max(x - ub)))
     res.primal_residual = max(parts)
-    complete = not ((A is not None and res.y is None) or (G is not None and res.z is None)
-                    or ((lb is not None or ub is not None) and res.z_box is None))
-    if complete:
+    if _duals_complete(problem, res):
         if ops is not None:
             r = ops.L @ np.concatenate([x] + [v for M, v in ((A, res.y), (G, res.z)) if M is not None])
         else:

@@ -156,8 +156,21 @@ def test_lmpc_active_set_path_on_the_eight(monkeypatch, gather_max):
     """From the eight's far start (N = 50) the rotor limits bind: the dual active set
     answers, with nonzero multipliers on the rotor rows, equal to Clarabel; whether the
     row values are combined from the cached responses or by one solve with the factor
-    (``GATHER_MAX`` = 0, the path of long horizons)."""
+    (``GATHER_MAX`` = 0, the path of long horizons). Every combine is checked against the
+    other path's on the same inputs."""
     monkeypatch.setattr(active_set, "GATHER_MAX", gather_max)
+    combine, calls = active_set._Responses.combine, []
+
+    def both_paths(self, weights, cols, factor, rows):
+        got = combine(self, weights, cols, factor, rows)
+        with monkeypatch.context() as m:
+            m.setattr(active_set, "GATHER_MAX", 0 if gather_max else 2**62)
+            other = combine(self, weights, cols, factor, rows)
+        np.testing.assert_allclose(got, other, rtol=1e-9, atol=1e-9)
+        calls.append(cols.size)
+        return got
+
+    monkeypatch.setattr(active_set._Responses, "combine", both_paths)
     inst = get_scenario("t5.1-eight").build()
     lq = LQTracking(inst, 50).lq_at(0, inst.x0)
     with session(RiccatiScreenBackend, "riccati+piqp", "high") as s:
@@ -166,6 +179,7 @@ def test_lmpc_active_set_path_on_the_eight(monkeypatch, gather_max):
     assert res.success("high")
     assert_same(res, reference(lq), atol=1e-6)
     assert np.abs(res.z).max() > 0  # the constraint multipliers carry the rows' forces
+    assert any(calls), "the active set combined no working rows"
 
 
 # ------------------------------------------------------------------------ generic LQ
