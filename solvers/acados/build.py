@@ -50,6 +50,7 @@ import numpy as np
 
 from ..nlp.codegen import cpu_model, file_lock
 from . import install
+from .stage_calls import StageCalls
 
 __all__ = ["Build", "CFLAGS", "COMP_FLOOR", "INF", "Handle", "StageBuffers", "solver", "solver_key", "solvers_dir",
            "template"]
@@ -280,6 +281,7 @@ class Handle:
         self._solver_ptr = s.nlp_solver
         self._int = np.zeros(1, dtype=np.int64)
         self._dbl = np.zeros(1)
+        self._stage_calls: dict = {}
         self.N = s.N
 
     def dim(self, stage: int, field: str) -> int:
@@ -305,12 +307,25 @@ class Handle:
         self._cost_set(self._cfg, self._dims, self._in, stage, field, self._ptr(v))
 
     def cost_stages(self, field: bytes, v: np.ndarray, sizes: Sequence[int]) -> None:
-        """A cost field of every stage from one flat buffer (stage k's entries after stage k-1's)."""
-        put, cfg, dims, in_ = self._cost_set, self._cfg, self._dims, self._in
-        address = v.ctypes.data
-        for k, n in enumerate(sizes):
-            put(cfg, dims, in_, k, field, address)
-            address += 8 * n
+        """A cost field of every stage from one flat buffer (stage k's entries after stage
+        k-1's; ``sizes`` ints, one per stage from 0)."""
+        self._stages(self._cost_set, field, v, sizes)
+
+    def constraint_stages(self, field: bytes, v: np.ndarray, sizes: Sequence[int]) -> None:
+        """A constraint field of every stage from one flat buffer, as :meth:`cost_stages`."""
+        self._stages(self._con_set, field, v, sizes)
+
+    def _stages(self, setter: Any, field: bytes, v: np.ndarray, sizes: Sequence[int]) -> None:
+        """``v`` copied into a buffer kept per (setter, field, sizes), set in one call."""
+        key = (id(setter), field, tuple(sizes))
+        hit = self._stage_calls.get(key)
+        if hit is None:
+            offsets = np.concatenate([[0], np.cumsum(key[2])]).astype(int)
+            buf = np.zeros(int(offsets[-1]))
+            calls = [(k, buf.ctypes.data + 8 * int(o)) for k, o in enumerate(offsets[:-1])]
+            hit = self._stage_calls[key] = (buf, StageCalls(setter, self._cfg, self._dims, self._in, field, calls))
+        hit[0][:] = v
+        hit[1]()
 
     def constraint(self, stage: int, field: bytes, v: np.ndarray) -> None:
         """A constraint field (b"lbx", b"lg", b"D" column-major, ...)."""
@@ -381,34 +396,31 @@ class StageBuffers:
     """acados' per-stage vectors of some fields as one flat buffer per field (stage-major),
     read and written with one C call per stage into or from the buffer, so that mapping
     them to another layout is a few numpy gathers with precomputed indices. Each buffer
-    ends with one extra 0: index -1 reads a zero (an absent entry). The calls' (stage,
-    address) pairs are computed once: passing plain ints halves the cost of a read
-    (measured: 65 -> 35 us per field of 50 stages)."""
+    ends with one extra 0: index -1 reads a zero (an absent entry). The per-stage calls of
+    a field are made by one compiled loop (:class:`~solvers.acados.stage_calls.StageCalls`;
+    measured: 35 us per field of 50 stages from a Python loop of ctypes calls)."""
 
     def __init__(self, h: Handle, sizes: dict[bytes, Sequence[int]]) -> None:
         self.h = h
         self.sizes = {f: [int(n) for n in v] for f, v in sizes.items()}
         self.offsets = {f: np.concatenate([[0], np.cumsum(v)]).astype(int) for f, v in self.sizes.items()}
         self.buf = {f: np.zeros(int(o[-1]) + 1) for f, o in self.offsets.items()}
-        self._calls = {f: [(k, self.buf[f].ctypes.data + 8 * int(o))
-                           for k, (n, o) in enumerate(zip(self.sizes[f], self.offsets[f])) if n]
-                       for f in self.sizes}
+        calls = {f: [(k, self.buf[f].ctypes.data + 8 * int(o))
+                     for k, (n, o) in enumerate(zip(self.sizes[f], self.offsets[f])) if n]
+                 for f in self.sizes}
+        args = (h._cfg, h._dims, h._out)
+        self._get = {f: StageCalls(h._out_get, *args, f, c) for f, c in calls.items()}
+        self._set = {f: StageCalls(h._out_set, *args, f, c) for f, c in calls.items()}
 
     def read(self, field: bytes) -> np.ndarray:
         """An iterate field of every stage, into this field's buffer (returned, reused)."""
-        h = self.h
-        get, cfg, dims, out = h._out_get, h._cfg, h._dims, h._out
-        for k, address in self._calls[field]:
-            get(cfg, dims, out, k, field, address)
+        self._get[field]()
         return self.buf[field]
 
     def write(self, field: bytes, values: np.ndarray) -> None:
         """An iterate field of every stage from one flat array (stage k's entries after k-1's)."""
         self.buf[field][:-1] = values
-        h = self.h
-        put, cfg, dims, out = h._out_set, h._cfg, h._dims, h._out
-        for k, address in self._calls[field]:
-            put(cfg, dims, out, k, field, address)
+        self._set[field]()
 
 
 def column_major(M: np.ndarray) -> np.ndarray:

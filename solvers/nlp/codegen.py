@@ -35,7 +35,7 @@ from typing import Iterator, Sequence
 
 import casadi as ca
 
-__all__ = ["FLAGS", "Build", "cache_dir", "compile_functions", "compiler", "cpu_model", "file_lock", "status"]
+__all__ = ["FLAGS", "Build", "cache_dir", "compile_c", "compile_functions", "compiler", "cpu_model", "file_lock", "status"]
 
 #: -O1: measured on the two-quad stage Jacobian (33,705 nodes, solvers.nlp.derivatives): -O2 and -O3
 #: built 2-2.5x longer and ran no faster within the noise; -O0 ran the Hessian slower than the VM
@@ -156,37 +156,60 @@ def compile_functions(name: str, fns: Sequence[ca.Function], *, flags: Sequence[
         raise ValueError(f"library name must be a C identifier, got {name!r}")
     names = [fn.name() for fn in fns]
     t0 = time.perf_counter()
+    if compiler()[0] is None:
+        return list(fns), _record(Build(name, names, None, False, time.perf_counter() - t0, compiler()[2]))
+    with tempfile.TemporaryDirectory(prefix="cablebench_cg_") as tmp:
+        text = _generate(name, fns, Path(tmp)).read_text()
+    build = compile_c(name, text, flags=flags, cache=cache, functions=names, record=False)
+    if build.path is not None:
+        try:
+            loaded = [ca.external(n, build.path) for n in names]
+        except RuntimeError as exc:
+            build.path, build.reason = None, f"loading {name!r} failed: {exc}"
+    build.seconds = time.perf_counter() - t0
+    if build.path is None:
+        build.reason = f"{build.reason}; CasADi's virtual machine is used"
+        return list(fns), _record(build)
+    return loaded, _record(build)
+
+
+def compile_c(name: str, source: str, *, flags: Sequence[str] = FLAGS, cache: Path | str | None = None,
+              functions: Sequence[str] = (), record: bool = True) -> Build:
+    """The shared library of C ``source``, built once into the cache (key: the source, the
+    compiler, the flags, the CasADi version and the CPU model) and loaded from there
+    afterwards; ``Build.path`` None and ``Build.reason`` why when no compiler works."""
+    t0 = time.perf_counter()
     cc, version, reason = compiler()
     if cc is None:
-        return list(fns), _record(Build(name, names, None, False, time.perf_counter() - t0, reason))
+        build = Build(name, list(functions), None, False, time.perf_counter() - t0, reason)
+        return _record(build) if record else build
     root = Path(cache) if cache is not None else cache_dir()
+    key = hashlib.sha256("\n".join([source, cc, version, " ".join(flags), ca.__version__,
+                                    platform.machine(), cpu_model()]).encode()).hexdigest()[:16]
+    so = root / f"{name}_{key}.so"
+    built = False
     try:
         root.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(prefix="cablebench_cg_") as tmp:
-            src = _generate(name, fns, Path(tmp))
-            text = src.read_text()
-            key = hashlib.sha256("\n".join([text, cc, version, " ".join(flags), ca.__version__,
-                                            platform.machine(), cpu_model()]).encode()).hexdigest()[:16]
-            so = root / f"{name}_{key}.so"
-            built = False
-            if not so.exists():
-                with file_lock(root / f"{name}_{key}.lock"):
-                    if not so.exists():  # another process may have built it while we waited
-                        out = Path(tmp) / f"{name}.so"
-                        proc = subprocess.run([cc, *flags, str(src), "-o", str(out), "-lm"],
-                                              capture_output=True, text=True, timeout=COMPILE_TIMEOUT)
-                        if proc.returncode != 0:
-                            raise RuntimeError(f"{Path(cc).name} failed (exit code {proc.returncode}): "
-                                               + (proc.stderr.strip().splitlines() or [""])[-1][:300])
-                        staged = so.with_name(f".{so.name}.{os.getpid()}.tmp")
-                        shutil.copyfile(out, staged)
-                        os.replace(staged, so)  # atomic: readers see no file or the whole file
-                        built = True
-        loaded = [ca.external(n, str(so)) for n in names]
+        if not so.exists():
+            with file_lock(root / f"{name}_{key}.lock"), tempfile.TemporaryDirectory(prefix="cablebench_cg_") as tmp:
+                if not so.exists():  # another process may have built it while we waited
+                    src, out = Path(tmp) / f"{name}.c", Path(tmp) / f"{name}.so"
+                    src.write_text(source)
+                    proc = subprocess.run([cc, *flags, str(src), "-o", str(out), "-lm"],
+                                          capture_output=True, text=True, timeout=COMPILE_TIMEOUT)
+                    if proc.returncode != 0:
+                        raise RuntimeError(f"{Path(cc).name} failed (exit code {proc.returncode}): "
+                                           + (proc.stderr.strip().splitlines() or [""])[-1][:300])
+                    staged = so.with_name(f".{so.name}.{os.getpid()}.tmp")
+                    shutil.copyfile(out, staged)
+                    os.replace(staged, so)  # atomic: readers see no file or the whole file
+                    built = True
     except (OSError, RuntimeError, subprocess.SubprocessError) as exc:
-        why = f"compilation of {name!r} failed, CasADi's virtual machine is used: {type(exc).__name__}: {exc}"
-        return list(fns), _record(Build(name, names, None, False, time.perf_counter() - t0, why))
-    return loaded, _record(Build(name, names, str(so), built, time.perf_counter() - t0))
+        build = Build(name, list(functions), None, False, time.perf_counter() - t0,
+                      f"compilation of {name!r} failed: {type(exc).__name__}: {exc}")
+        return _record(build) if record else build
+    build = Build(name, list(functions), str(so), built, time.perf_counter() - t0)
+    return _record(build) if record else build
 
 
 def _record(build: Build) -> Build:

@@ -97,3 +97,43 @@ def test_the_handles_statistics_equal_the_templates():
         assert h.stat_int("sqp_iter") == int(template.get_stats("sqp_iter")[0])
         assert h.stat_float("time_tot") == float(template.get_stats("time_tot")[0]) > 0.0
         assert res.iterations == int(template.get_stats("statistics")[2, -1]) > 0
+
+
+def test_stage_buffers_read_and_write_what_the_templates_per_stage_calls_do(monkeypatch):
+    """The compiled stage loop (``StageBuffers``, ``Handle.cost_stages``) moves the same
+    values as acados_template's one-call-per-stage getters and setters, and so does the
+    Python loop it falls back to without a compiler."""
+    import solvers.acados.stage_calls as sc
+    from solvers.acados.build import StageBuffers
+
+    assert sc.status()["compiled"], sc.status()["reason"]
+    inst = get_scenario("t5.1-spiral").build()
+    lq = LQTracking(inst, 10).lq_at(0, inst.x0)
+    with session() as s:
+        s.solve(lq)
+        backend = s._backend
+        h, template, N = backend._h, backend._solver, lq.N
+        sizes = {b"x": [lq.nx] * (N + 1), b"u": [lq.nu] * N + [0]}
+        for loop in ("compiled", "python"):
+            if loop == "python":
+                monkeypatch.setattr(sc, "_loop", lambda: (None, "turned off by the test"))
+            bufs = StageBuffers(h, sizes)
+            want_x = np.concatenate([template.get(k, "x") for k in range(N + 1)])
+            np.testing.assert_array_equal(bufs.read(b"x")[:-1], want_x)
+            np.testing.assert_array_equal(bufs.read(b"u")[:-1], np.concatenate([template.get(k, "u") for k in range(N)]))
+            new = np.arange(want_x.size, dtype=float) + (loop == "python")
+            bufs.write(b"x", new)
+            np.testing.assert_array_equal(np.concatenate([template.get(k, "x") for k in range(N + 1)]), new)
+            ny = lq.nx + lq.nu
+            sizes_y = [ny] * N + [lq.nx]
+            yref = np.linspace(-0.1, 0.1, N * ny + lq.nx) * (1 + (loop == "python"))
+            before = bufs.read(b"x")[:-1].copy()
+            h._stage_calls.clear()
+            h.cost_stages(b"yref", yref, sizes_y)
+            h.solve()
+            ours = bufs.read(b"x")[:-1].copy()
+            for k in range(N + 1):
+                template.cost_set(k, "yref", yref[k * ny:k * ny + sizes_y[k]])
+            h.solve()
+            np.testing.assert_allclose(bufs.read(b"x")[:-1], ours, rtol=0, atol=1e-6)  # both to the QP tolerance
+            assert np.abs(ours - before).max() > 1e-3  # the references moved the solution
