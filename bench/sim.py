@@ -121,7 +121,7 @@ def simulate(inst: ScenarioInstance, controller: Controller, *, substeps: int = 
         ctl_time[k] = time.perf_counter() - t0
         U_cmd[k] = out.u
         n_solves[k] = len(out.results)
-        _record_info(step_info, out.info, k, K)
+        _record_info(step_info, out.details(), k, K)  # deferred diagnostics: after the clock
         verdicts[k] = step_verdict(controller, out)
         if verdicts[k] != NO_SOLVE:
             solves["verified"][k] = float(verdicts[k] == VERIFIED)

@@ -27,11 +27,22 @@ class ControlOutput:
     u: np.ndarray
     results: list[QPResult] = field(default_factory=list)
     info: dict[str, Any] = field(default_factory=dict)
+    #: diagnostics that the input does not depend on (e.g. the plan's active-constraint
+    #: counts), computed by :meth:`details` after the step's clock stops: a benchmark must
+    #: not time its own instrumentation as the controller's work
+    deferred: Callable[[], dict[str, Any]] | None = None
 
     @property
     def result(self) -> QPResult | None:
         """The step's last solve (the one whose solution was applied, or tried), or None."""
         return self.results[-1] if self.results else None
+
+    def details(self) -> dict[str, Any]:
+        """``info`` with the deferred diagnostics merged in (computed on the first call)."""
+        if self.deferred is not None:
+            compute, self.deferred = self.deferred, None
+            self.info.update(compute())
+        return self.info
 
 
 def verified(result: QPResult | None, settings: str) -> bool:

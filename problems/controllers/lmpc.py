@@ -26,8 +26,10 @@ that failed verification), n_active (active constraints over the plan: input row
 bounds), n_active_u0 (rotor rows of the applied input), max_slack (the largest
 soft-constraint slack of the plan, 0 without soft constraints), plan_violation (the
 largest excursion of the planned states beyond the state bounds: at most max_slack up to
-the solver's tolerance), form. The same dicts are kept in ``self.log`` (bench.sim does
-not store ``info``).
+the solver's tolerance), form. n_active*, max_slack and plan_violation are computed
+after the step's clock stops (``ControlOutput.details``, which bench.sim calls; a direct
+caller calls it too). The same dicts are kept in ``self.log`` (bench.sim does not store
+``info``).
 
 Options (``options_schema``): Nc or blocks (move blocking), soft, rho, rho_quad,
 input_limits, state_bounds, cable_tension and tension_floor (the taut-cable rows of
@@ -37,6 +39,8 @@ hard time limit and crash isolation), model_substeps (ltv_mpc), active_tol. The 
 is the controller's ``horizon`` (option N is its alias, consumed by the base class).
 """
 from __future__ import annotations
+
+import functools
 
 from typing import Any
 
@@ -214,13 +218,10 @@ class LMPCController(Controller):
             else:
                 X, U = ocp.unpack(res.x, self.form, x=x)
             ok = bool(np.all(np.isfinite(U)))
+        deferred = None
         if ok:
             self._plan, self._plan_k, self._last_ok = (X, U), k, res
-            act = ocp.active_constraints(X, U)
-            info.update(n_active=act["total"], n_active_input=act["input"],
-                        n_active_state=act["state"], n_active_u0=act["u0"],
-                        max_slack=float(max(0.0, ocp.slacks(res.x, self.form).max(initial=0.0))),
-                        plan_violation=ocp.state_violation(X))
+            deferred = functools.partial(self._plan_diagnostics, X, U, res.x)
             u = U[0].copy()
         else:
             self.n_failures += 1
@@ -235,7 +236,15 @@ class LMPCController(Controller):
             info.update(n_active=np.nan, n_active_input=np.nan, n_active_state=np.nan,
                         n_active_u0=np.nan, max_slack=np.nan, plan_violation=np.nan)
         self.log.append(info)
-        return ControlOutput(u=u, results=[res], info=info)
+        return ControlOutput(u=u, results=[res], info=info, deferred=deferred)
+
+    def _plan_diagnostics(self, X: np.ndarray, U: np.ndarray, z: np.ndarray) -> dict[str, Any]:
+        """The applied plan's active constraints, largest slack and state-bound excursion."""
+        ocp = self.ocp
+        act = ocp.active_constraints(X, U)
+        return dict(n_active=act["total"], n_active_input=act["input"], n_active_state=act["state"],
+                    n_active_u0=act["u0"], max_slack=float(max(0.0, ocp.slacks(z, self.form).max(initial=0.0))),
+                    plan_violation=ocp.state_violation(X))
 
     def close(self) -> None:
         """Close the solver session."""

@@ -35,7 +35,7 @@ def test_inactive_constraints_lmpc_equals_riccati_solution():
     stepper = inst.system.stepper(4)
     for k in range(15):
         out = ctl(k, x)
-        assert out.info["n_active"] == 0 and out.info["fallback"] == ""
+        assert out.details()["n_active"] == 0 and out.info["fallback"] == ""
         _, U_ric = ctl.ocp.solve_riccati(k, x)
         np.testing.assert_allclose(out.u, U_ric[0], atol=1e-6, err_msg=f"step {k}")
         X_plan, U_plan = ctl._plan
@@ -57,7 +57,7 @@ def saturated_start():
     inst = get_scenario("t5.1-spiral").build()
     ref = make_controller("lmpc", inst, backend="clarabel", settings="high", N=20, state_bounds=False)
     out = ref(0, inst.x0)
-    assert out.info["n_active_u0"] > 0, "the rotor limits must be active in the first input"
+    assert out.details()["n_active_u0"] > 0, "the rotor limits must be active in the first input"
     return inst, out.u
 
 
