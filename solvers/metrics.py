@@ -53,12 +53,14 @@ class _Stacked:
         self.K = sp.vstack(mats, format="csr")
         self.L = sp.hstack([P] + [M.T for M in (A, G) if M is not None], format="csr")
 
-    def holds(self, P: sp.spmatrix, A: sp.spmatrix | None, G: sp.spmatrix | None) -> bool:
-        """Whether these are the same objects with the same values (in-place writes show)."""
+    def holds(self, P: sp.spmatrix, A: sp.spmatrix | None, G: sp.spmatrix | None,
+              same_objects_same_values: bool = False) -> bool:
+        """Whether these are the same objects with the same values (in-place writes show;
+        the values are not compared if the caller vouches that its objects never change)."""
         for ref, data, M in zip(self.refs, self.data, (P, A, G)):
             if (ref is None) != (M is None):
                 return False
-            if M is not None and (ref() is not M or not np.array_equal(data, M.data)):
+            if M is not None and (ref() is not M or not (same_objects_same_values or np.array_equal(data, M.data))):
                 return False
         return True
 
@@ -66,14 +68,14 @@ class _Stacked:
 _CACHE: dict = {}
 
 
-def _stacked(P, A, G) -> _Stacked | None:
+def _stacked(P, A, G, same_objects_same_values: bool = False) -> _Stacked | None:
     """The stacked operators of sparse (P, A, G) if they were seen before with the same
     values, else None (dense matrices, a first sighting, or values changed since)."""
     if not sp.issparse(P) or any(M is not None and not sp.issparse(M) for M in (A, G)):
         return None
     key = (id(P), id(A), id(G))
     hit = _CACHE.get(key)
-    if hit is None or not hit.holds(P, A, G):
+    if hit is None or not hit.holds(P, A, G, same_objects_same_values):
         if len(_CACHE) > 32:
             _CACHE.clear()
         _CACHE[key] = _Stacked(P, A, G)
@@ -88,6 +90,7 @@ def fill_accuracy(
     problem: qpsolvers.Problem,
     reference: QPResult | float | None = None,
     offset: float = 0.0,
+    same_objects_same_values: bool = False,
 ) -> QPResult:
     """Set ``objective``, residuals, duality gap and ``cost_error`` of ``res`` in place.
 
@@ -100,13 +103,15 @@ def fill_accuracy(
     per solve. ``objective`` is 1/2 x'Px + q'x + ``offset``. Without a finite ``x``
     everything stays NaN; without complete duals (:func:`_duals_complete`) the dual
     residual and duality gap stay NaN, which ``QPResult.success`` treats as "certify by
-    cost error instead".
+    cost error instead". ``same_objects_same_values``: the caller vouches that a matrix
+    object it passed before holds the same values now (``Session._check`` hands a new
+    object whenever values change), so the cache is checked by identity alone.
     """
     x = res.x
     if x is None or x.shape != problem.q.shape or not np.all(np.isfinite(x)):
         return res
     P, q, G, h, A, b, lb, ub = problem.P, problem.q, problem.G, problem.h, problem.A, problem.b, problem.lb, problem.ub
-    ops = _stacked(P, A, G)
+    ops = _stacked(P, A, G, same_objects_same_values)
     n = x.size
     if ops is not None:
         Kx = ops.K @ x

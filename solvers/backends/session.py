@@ -105,8 +105,9 @@ class Session:
         self.name, self.profile, self.time_limit = name, profile, time_limit
         self._factory = factory
         self._last: QPResult | None = None
-        self._seen: dict[str, tuple[Any, Any, Any]] = {}  # role -> (given, values, handed)
+        self._seen: dict[str, tuple[Any, Any]] = {}  # role -> (given, its snapshot: handed)
         self._compiled: dict[str, tuple[Any, Any]] = {}
+        self._judged: tuple[Any, int] | None = None  # the judge QP last used, its revision
         self._backend_error = ""
         self._set_traits(("qp", "sparse", False))
         self._open()
@@ -210,20 +211,22 @@ class Session:
 
         Backends cache by object identity. A matrix changed in place since the last solve
         (``ParametricQP.update_matrices`` does that) is detected by comparing its values
-        with a copy, O(nnz) per solve, and replaced by a fresh copy, so every identity
-        cache downstream sees the change. Matrices are validated only when they changed.
+        with a copy, O(nnz) per solve. Backends get that copy, which the session owns and
+        never writes: an object handed out keeps its values, so every identity cache
+        downstream (and ``fill_accuracy``'s, told so) sees every change as a new object.
+        Matrices are validated only when they changed.
         """
         handed, changed = {}, set()
         for role in MATRICES:
             M = getattr(problem, role)
             seen = self._seen.get(role)
             if seen is not None and seen[0] is M and _same_values(M, seen[1]):
-                handed[role] = seen[2]
+                handed[role] = seen[1]
                 continue
             changed.add(role)
-            copy_ = M if seen is None or seen[0] is not M else _copy(M)
-            self._seen[role] = (M, _copy(M), copy_)
-            handed[role] = copy_
+            snapshot = _copy(M)
+            self._seen[role] = (M, snapshot)
+            handed[role] = snapshot
         if changed:  # convexity (the costly check) only when P itself changed
             check_matrices(problem, convexity="P" in changed)
         check_vectors(problem)
@@ -292,9 +295,14 @@ class Session:
             res.status = Status.TIME_LIMIT
             res.message = f"finished in {wall:.3g} s, over the time limit of {limit:g} s ({raw.status})"
         qp, parametric, offset = prep.qp, prep.parametric, 0.0
+        # matrices that came through _check are session-owned snapshots, never written;
+        # the judge's own are the same objects, written in place (ParametricQP.revision)
+        trusted = qp is not None
         if qp is None:  # LQ-native backend: judge on the sparse QP of the same LQ problem
             parametric = parametric or self._compile(prep.lq, "sparse")
             qp = parametric.problem(**_parameters(prep.lq))
+            trusted = self._judged == (parametric, parametric.revision)
+            self._judged = (parametric, parametric.revision)
         if parametric is not None:
             res.extra["form"] = parametric.form
             # the LQ cost of prep.lq: objective_offset counts the compiled LQData's const
@@ -302,7 +310,7 @@ class Session:
                       + prep.lq.const - parametric.lq.const)
             if res.x is not None and res.x.shape == qp.q.shape and "X" not in res.extra:
                 res.extra["X"], res.extra["U"] = parametric.unpack(res.x)
-        return fill_accuracy(res, qp, reference, offset)
+        return fill_accuracy(res, qp, reference, offset, same_objects_same_values=trusted)
 
 
 @dataclass

@@ -70,6 +70,9 @@ class ParametricQP(_SparseForm, _CondensedForm):
         self.form = form
         self.lq = lq
         self.dense_blocks = bool(dense_blocks)
+        #: counts in-place writes into the QP's matrices (update_matrices): the same objects
+        #: with the same revision hold the same values
+        self.revision = 0
         N, nx, nu = lq.N, lq.nx, lq.nu
         blocks = lq.blocks or (1,) * N
         self.n_blocks = len(blocks)
@@ -251,6 +254,8 @@ class ParametricQP(_SparseForm, _CondensedForm):
         lq = self.lq
         N, nx, nu, nc = lq.N, lq.nx, lq.nu, lq.nc
         new: dict[str, np.ndarray] = {}
+        if any(M is not None for M in (A, B, Q, R, C, D)):
+            self.revision += 1
         if x0 is not None:
             x0a = _float_array("x0", x0)
             if x0a.shape != (nx,):

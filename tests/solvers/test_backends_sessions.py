@@ -2,10 +2,12 @@
 import numpy as np
 import pytest
 import qpsolvers
+import scipy.sparse as sp
 
 from solvers import Status, open_session, solve
 from solvers.lq import LQData, tracking_lq
-from solvers.metrics import kkt_qp
+from solvers.metrics import fill_accuracy, kkt_qp
+from solvers.types import QPResult
 
 
 def perturbed(problem: qpsolvers.Problem, seed: int, scale: float = 1e-2) -> qpsolvers.Problem:
@@ -80,7 +82,8 @@ def test_qpsolvers_dense_solver_converts_each_matrix_once():
     problem, _ = kkt_qp(20, 8, 4, seed=6)  # sparse input, dense solver
     with open_session("qpsolvers/quadprog", "mid") as sess:
         sess.solve(problem)
-        dense_P = sess._backend._conv.get("P", problem.P, lambda M: pytest.fail("reconverted"))
+        handed = sess._seen["P"][1]  # the session's snapshot of problem.P, what the backend got
+        dense_P = sess._backend._conv.get("P", handed, lambda M: pytest.fail("reconverted"))
         assert isinstance(dense_P, np.ndarray)
         assert sess.solve(perturbed(problem, 7)).success()
 
@@ -125,6 +128,30 @@ def test_matrices_changed_in_place_are_noticed(backend, isolate):
     fresh = lq.compile("sparse")
     fresh.update_matrices(A=lq.A[0] * 0.9)
     np.testing.assert_allclose(moved.x, solve(fresh.problem(), "clarabel", "high").x, atol=1e-4)
+
+
+def test_a_matrix_written_in_place_after_another_was_solved_is_judged_on_its_new_values():
+    """Objects A, A, B, then A written in place: the session hands backends (and the residuals'
+    operator cache, which trusts identity for what the session hands) its own snapshots, so
+    the third solve is judged on A's new values, not on what the cache saw at the first."""
+    rng = np.random.default_rng(4)
+    lq = LQData(A=np.eye(3) + 0.1 * rng.standard_normal((3, 3)), B=rng.standard_normal((3, 1)),
+                Q=np.eye(3), R=np.eye(1), x0=np.ones(3), N=8, u_lb=-0.5, u_ub=0.5)
+    first, other = lq.compile("sparse"), lq.compile("sparse")
+    other.update_matrices(A=lq.A[0] * 0.8)
+    with open_session("osqp", "mid") as sess:
+        sess.solve(first.problem())
+        sess.solve(first.problem())  # seen twice: the cache has its stacked operators
+        sess.solve(other.problem())
+        first.update_matrices(A=lq.A[0] * 0.9)  # writes into the first solve's objects
+        res = sess.solve(first.problem())
+    assert res.success(), res.message
+    p = first.problem()  # the residuals again, on dense copies (no operator cache)
+    dense = qpsolvers.Problem(*(M.toarray() if sp.issparse(M) else M
+                                for M in (p.P, p.q, p.G, p.h, p.A, p.b, p.lb, p.ub)))
+    again = fill_accuracy(QPResult(res.backend, res.status, True, x=res.x, y=res.y, z=res.z, z_box=res.z_box), dense)
+    assert res.primal_residual == pytest.approx(again.primal_residual, rel=1e-9, abs=1e-14)
+    assert res.dual_residual == pytest.approx(again.dual_residual, rel=1e-9, abs=1e-14)
 
 
 @pytest.mark.parametrize("backend", ["riccati", "osqp", "qpsolvers/daqp"])
