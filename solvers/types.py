@@ -193,7 +193,7 @@ def _check_finite(name: str, v: np.ndarray, allow: str = "") -> None:
 
     One comparison on the hot path (NaN fails every comparison); details only on failure.
     """
-    ok = {"": np.isfinite(v), "+": v > -np.inf, "-": v < np.inf}[allow]
+    ok = np.isfinite(v) if not allow else (v > -np.inf if allow == "+" else v < np.inf)
     if ok.all():
         return
     i = int(np.flatnonzero(~ok)[0])
