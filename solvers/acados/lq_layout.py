@@ -36,15 +36,22 @@ class _Rows:
             return cls(np.zeros(0, int), np.zeros(0, int))
         fin = np.isfinite(lq.d).any(axis=0)
         rows = [i for i in range(lq.nc) if fin[i]]
+        # row i's coefficients over the horizon, as bytes (+ 0.0 makes -0.0 equal to 0.0, as
+        # array_equal has it): the twin of i is the first free row whose bytes are -i's
+        V = np.concatenate([lq.C.transpose(1, 0, 2).reshape(lq.nc, -1),
+                            lq.D.transpose(1, 0, 2).reshape(lq.nc, -1)], axis=1)
+        key = lambda v: (np.ascontiguousarray(v) + 0.0).tobytes()  # noqa: E731
+        by_key: dict[bytes, list[int]] = {}
+        for i in rows:
+            by_key.setdefault(key(V[i]), []).append(i)
         used: set[int] = set()
         up, lo = [], []
         for i in rows:
             if i in used:
                 continue
             used.add(i)
-            twin = next((j for j in rows if j not in used and lq.soft_cd[j] == lq.soft_cd[i]
-                         and np.array_equal(lq.C[:, j], -lq.C[:, i]) and np.array_equal(lq.D[:, j], -lq.D[:, i])),
-                        -1)
+            twin = next((j for j in by_key.get(key(-V[i]), ())
+                         if j not in used and lq.soft_cd[j] == lq.soft_cd[i]), -1)
             if twin >= 0:
                 used.add(twin)
             up.append(i)

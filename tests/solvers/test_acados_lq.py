@@ -73,6 +73,43 @@ def test_acados_lq_equals_clarabel_on_a_generic_lq(seed):
         assert res.z is not None and np.abs(res.z).max() > 1e-3  # rows active
 
 
+def test_negated_rows_pair_into_two_sided_rows_as_a_pairwise_search_finds_them():
+    """_Rows.of (one hash per row) against the definition, on a pair with 0.0 against -0.0, a
+    negated pair whose soft flags differ (no pair), a negation at one stage only (no pair)
+    and a row repeated (each copy pairs with its own twin)."""
+    from solvers.acados.lq_layout import _Rows
+
+    lq = constrained_lq(1)
+    N, nx, nu = lq.N, lq.nx, lq.nu
+    rng = np.random.default_rng(5)
+    G = rng.standard_normal((N, 4, nx + nu))
+    G[:, 0, 0] = 0.0
+    rows = [G[:, 0], -G[:, 0], G[:, 1], -G[:, 1], G[:, 2], G[:, 3], G[:, 0], -G[:, 0]]
+    rows[5] = np.where(np.arange(N)[:, None] == 2, -G[:, 2], G[:, 3])  # -row 4 at stage 2 only
+    CD = np.stack(rows, axis=1)
+    CD[:, 1, 0] = 0.0  # +0.0 where -row 0 has -0.0: equal for array_equal, not as bytes
+    soft = np.array([False, False, True, False, False, False, False, False])
+    lq = dataclasses.replace(lq, C=CD[:, :, :nx], D=CD[:, :, nx:], d=np.ones((N, 8)), soft_cd=soft)
+    assert not np.signbit(lq.C[:, 1, 0]).any() and np.signbit(-lq.C[:, 0, 0]).all()
+
+    def pairwise(lq):
+        used, up, lo = set(), [], []
+        for i in range(lq.nc):
+            if i in used:
+                continue
+            used.add(i)
+            twin = next((j for j in range(lq.nc) if j not in used and lq.soft_cd[j] == lq.soft_cd[i]
+                         and np.array_equal(lq.C[:, j], -lq.C[:, i]) and np.array_equal(lq.D[:, j], -lq.D[:, i])), -1)
+            used |= {twin} - {-1}
+            up.append(i)
+            lo.append(twin)
+        return up, lo
+
+    rows_ = _Rows.of(lq)
+    assert (rows_.up.tolist(), rows_.lo.tolist()) == pairwise(lq)
+    assert rows_.up.tolist() == [0, 2, 3, 4, 5, 6] and rows_.lo.tolist() == [1, -1, -1, -1, -1, 7]
+
+
 def test_move_blocking_and_unrepresentable_costs_are_refused_with_a_reason():
     lq = constrained_lq(0)
     with session() as s:
