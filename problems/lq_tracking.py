@@ -221,6 +221,7 @@ class LQTracking:
                                       N=N, **cons)
         self._qps: dict[str, ParametricQP] = {}
         self._stage: dict[str, int] = {}  # form -> step k whose matrices the QP holds
+        self._rows_behind: set[str] = set()  # forms whose tension rows predate self.lq's
         # the tensions and their Jacobian over the horizon (tension_rows="plan"): generated to C
         # and compiled once (cached; measured 3.4 ms per step in CasADi's VM, two quads, N = 50)
         self._T_map = None
@@ -285,13 +286,19 @@ class LQTracking:
             varying = self.time_varying or self.tension_rows == "plan"
             self._qps[form] = self.lq.compile(form, dense_blocks=varying and form == "sparse")
             self._stage[form] = 0
+        elif form in self._rows_behind:
+            lq = self.lq
+            self._qps[form].update_matrices(C=lq.C, D=lq.D, d=lq.d)
+        self._rows_behind.discard(form)
         return self._qps[form]
 
     def relinearise_tensions(self, X: np.ndarray, U: np.ndarray) -> None:
         """Rows ``T(X_k, U_k) + Tx (x_k - X_k) + Tu (u_k - U_k) >= floor T_trim`` at the
         absolute trajectory (X (N+1, nx), U (N, nu)), e.g. the last plan shifted with X_0
         the measured state: the tensions are affine in u at a fixed state, so stage 0's row
-        is exact. Written into ``self.lq`` and every compiled form (``tension_rows="plan"``)."""
+        is exact. Written into ``self.lq``; a compiled form takes them when next used
+        (:meth:`qp`), so a backend that takes ``lq_at`` (the LQ problem itself) does not pay
+        for rewriting a QP it does not solve (``tension_rows="plan"``)."""
         if self.tension_rows != "plan":
             raise ValueError("relinearise_tensions needs tension_rows='plan'")
         T, J = (np.asarray(a, float) for a in self._T_map(X[:-1].T, U.T))
@@ -305,8 +312,7 @@ class LQTracking:
         C[:, -nT:], D[:, -nT:] = -Tx, -Tu
         d[:, -nT:] = T0 - self.tension_floor * self._T_trim
         self.lq = lq._with(C=C, D=D, d=d)
-        for qp in self._qps.values():
-            qp.update_matrices(C=C, D=D, d=d)
+        self._rows_behind = set(self._qps)
 
     def _sync(self, form: str, k: int) -> bool:
         """Bring the time-varying QP of ``form`` to step k; True if its matrices changed."""

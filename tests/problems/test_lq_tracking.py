@@ -244,5 +244,11 @@ def test_relinearised_tension_rows_are_exact_at_stage_0(disturbed):
     np.testing.assert_allclose(-C[k][:, 3], fd, rtol=1e-6, atol=1e-8)
     qp = tr.qp("sparse")  # compiled forms take the new rows
     np.testing.assert_allclose(qp.lq.d[:, -nT:], d)
+    before = LQTracking(inst, 10, tension_floor=0.3, tension_rows="plan")
+    before.qp("sparse")  # compiled before the rows change: takes them when next used
+    before.relinearise_tensions(X, U)
+    caught_up, fresh = before.problem(0, X[0]), before.lq.compile("sparse").problem(**before.params(0, X[0]))
+    np.testing.assert_array_equal(caught_up.G.toarray(), fresh.G.toarray())
+    np.testing.assert_array_equal(caught_up.h, fresh.h)
     with pytest.raises(ValueError, match="tension_rows='plan'"):
         LQTracking(inst, 10, tension_floor=0.3).relinearise_tensions(X, U)
