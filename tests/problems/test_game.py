@@ -49,7 +49,9 @@ SLOW = {"casadi/superscs": "37-51 s per solve on the 10-stage follower QP (measu
 PROBLEMS = ("ti-team", "ti-follower", "ti-follower-no-incentive", "tv-team", "tv-follower",
             "tv-follower-no-incentive")
 # (problem, backend) -> (the status it ends with, what was measured at "mid": residuals
-# primal, dual, gap against mid's 1e-6)
+# primal, dual, gap against mid's 1e-6). QPALM on tv-follower-no-incentive left the list: with
+# qpalm 1.3.0, numpy 2.4.6, scipy 1.17.1 it certifies mid (gap 4.2e-07; an earlier environment
+# measured 7.3e-06)
 FAILS: dict[tuple[str, str], tuple[str, str]] = {
     ("ti-team", "casadi/highs"): ("inaccurate", "primal 1.4e-01, dual 3.0e+01 (SOLVER_RET_UNKNOWN Not Set)"),
     ("ti-follower-no-incentive", "casadi/highs"): ("inaccurate", "primal 4.6e-01, dual 3.0e+02 (SOLVER_RET_UNKNOWN Not Set)"),
@@ -76,7 +78,6 @@ FAILS: dict[tuple[str, str], tuple[str, str]] = {
     ("ti-follower-no-incentive", "cvxpy/QPALM"): ("optimal", "gap 1.4e-04"),
     ("tv-team", "cvxpy/QPALM"): ("optimal", "gap 2.6e-06"),
     ("tv-follower", "cvxpy/QPALM"): ("optimal", "gap 1.7e-05"),
-    ("tv-follower-no-incentive", "cvxpy/QPALM"): ("optimal", "gap 7.3e-06"),
     ("ti-team", "qpsolvers/ecos"): ("optimal", "dual 1.9e-04, gap 7.6e-05"),
     ("ti-follower", "qpsolvers/ecos"): ("optimal", "dual 1.9e-03, gap 2.5e-03"),
     ("ti-follower-no-incentive", "qpsolvers/ecos"): ("optimal", "dual 2.4e-02, gap 1.4e-02"),
@@ -91,7 +92,6 @@ FAILS: dict[tuple[str, str], tuple[str, str]] = {
     ("ti-follower-no-incentive", "qpsolvers/qpalm"): ("optimal", "gap 1.4e-04"),
     ("tv-team", "qpsolvers/qpalm"): ("optimal", "gap 2.6e-06"),
     ("tv-follower", "qpsolvers/qpalm"): ("optimal", "gap 1.7e-05"),
-    ("tv-follower-no-incentive", "qpsolvers/qpalm"): ("optimal", "gap 7.3e-06"),
 }
 
 
