@@ -41,8 +41,11 @@ from .ocp import MultipleShootingOCP, OCPProblem, kkt_measures
 __all__ = ["FATROP_WARM", "NLPBackend", "NLPSession", "NLPWarmStart", "QP_PLUGINS", "SQP_MAX_ITER",
            "SQP_MAX_ITER_LS", "backends", "parse", "profile_tol", "qp_options"]
 
-#: CasADi conic plugins that solve the SQP subproblems of these OCPs correctly (module docstring)
-QP_PLUGINS = ("hpipm", "piqp", "osqp", "qpoases")
+#: the QP solvers that solve the SQP subproblems of these OCPs correctly (docs/nlp.md): CasADi
+#: conic plugins by their names, and ``ipopt`` through the ``nlpsol`` conic plugin
+QP_PLUGINS = ("hpipm", "piqp", "osqp", "qpoases", "ipopt")
+#: CasADi conic plugin of a QP solver name that is not a plugin's own
+_CONIC_PLUGIN = {"ipopt": "nlpsol"}
 NLP_TOL = {"default": 1e-6}  # profiles without eps_abs: the suite's explicit NLP default
 SQP_MAX_ITER = 50
 SQP_MAX_ITER_LS = 5
@@ -86,8 +89,14 @@ def backends() -> dict[str, Callable]:
         if ca.has_nlpsol(solver):
             out[f"casadi/{solver}"] = NLPBackend
     if ca.has_nlpsol("sqpmethod"):
-        out.update({f"casadi/sqpmethod+{qp}": NLPBackend for qp in QP_PLUGINS if ca.has_conic(qp)})
+        out.update({f"casadi/sqpmethod+{qp}": NLPBackend for qp in QP_PLUGINS
+                    if ca.has_conic(conic_plugin(qp)) and (qp != "ipopt" or ca.has_nlpsol("ipopt"))})
     return out
+
+
+def conic_plugin(qp: str) -> str:
+    """The CasADi conic plugin that runs QP solver ``qp`` (``ipopt``: ``nlpsol``)."""
+    return _CONIC_PLUGIN.get(qp, qp)
 
 
 def profile_tol(settings: str | Profile) -> float:
@@ -105,6 +114,15 @@ def qp_options(plugin: str, tol: float, *, structure: dict | None = None) -> dic
         return {"piqp": {"eps_abs": tol, "eps_rel": 0.0, "verbose": False}, "error_on_fail": False}
     if plugin == "qpoases":
         return {"printLevel": "none", "sparse": True, "error_on_fail": False}
+    if plugin == "ipopt":
+        # an interior point on a convex QP: the constant Hessian and Jacobians evaluated once,
+        # no bound relaxation (the QP's bounds are the step's exact box), printing off
+        ip = {"print_level": 0, "sb": "yes", "tol": tol, "constr_viol_tol": tol, "dual_inf_tol": tol,
+              "compl_inf_tol": tol, "linear_solver": "mumps", "hessian_constant": "yes",
+              "jac_c_constant": "yes", "jac_d_constant": "yes", "bound_relax_factor": 0.0,
+              "mu_strategy": "adaptive", "max_iter": 500}
+        return {"nlpsol": "ipopt", "nlpsol_options": {"ipopt": ip, "print_time": False},
+                "error_on_fail": False}
     if plugin == "hpipm":
         # complementarity 10x looser: at 1e-8 hpipm hit iter_max 200 on every NMPC QP (two
         # quads, N = 50), at 1e-7 it converged in 15-18 iterations (measured)
@@ -223,7 +241,7 @@ class NLPBackend:
                 self._solvers[mode] = ca.nlpsol(f"ocp_fatrop_{mode}", "fatrop", nlp, opts)
         else:
             qo = qp_options(self.qp, self.qp_tol, structure=ocp.hpipm_structure() if self.qp == "hpipm" else None)
-            opts = dict(common, qpsol=self.qp, qpsol_options=qo, tol_pr=tol, tol_du=tol,
+            opts = dict(common, qpsol=conic_plugin(self.qp), qpsol_options=qo, tol_pr=tol, tol_du=tol,
                         max_iter=self.iteration_limit, max_iter_ls=SQP_MAX_ITER_LS,
                         print_header=False, print_iteration=False, print_status=False,
                         jac_fg=ocp.jac_fg_fn, hess_lag=ocp.hess_lag(self.hessian, triu=False))
@@ -251,7 +269,7 @@ class NLPBackend:
             H = ocp.cost_hessian_dm()
             qp = self.step_qp
             qo = qp_options(qp, self.qp_tol, structure=ocp.hpipm_structure() if qp == "hpipm" else None)
-            self._solvers["qp"] = ca.conic("ocp_gn_qp", qp, {"h": H.sparsity(), "a": ocp.jac_fg_fn.sparsity_out(3)}, qo)
+            self._solvers["qp"] = ca.conic("ocp_gn_qp", conic_plugin(qp), {"h": H.sparsity(), "a": ocp.jac_fg_fn.sparsity_out(3)}, qo)
             self._H = H
         return self._solvers["qp"]
 

@@ -106,7 +106,7 @@ def test_registry_lists_the_nlp_family_and_opens_nlp_sessions():
     # sqp/<the same backends>: that step iterated to convergence (solvers.nlp.lq_sqp)
     sqp = {"sqp/" + b[len("rti/"):] for b in rti}
     assert "osqp" in solvers.available_backends("all") and set(solvers.available_backends("nlp")) - nlp - {
-        "casadi/sqpmethod+osqp", "casadi/sqpmethod+qpoases"} - acados == rti | sqp
+        "casadi/sqpmethod+osqp", "casadi/sqpmethod+qpoases", "casadi/sqpmethod+ipopt"} - acados == rti | sqp
     assert solvers.registry.is_nlp("casadi/ipopt") and not solvers.registry.is_nlp("osqp")
     with solvers.open_session("casadi/sqpmethod+piqp", "mid", options={"max_iter": 20}) as s:
         assert isinstance(s, NLPSession) and s.backend.iteration_limit == 20
@@ -127,8 +127,8 @@ def reference():
     return o, solvers.solve(instance(o), "casadi/ipopt", "high")
 
 
-BACKENDS = ["casadi/fatrop", "casadi/sqpmethod+hpipm", "casadi/sqpmethod+piqp", "sqp/riccati+piqp", "sqp/clarabel",
-            "sqp/hpipm"]
+BACKENDS = ["casadi/fatrop", "casadi/sqpmethod+hpipm", "casadi/sqpmethod+piqp", "casadi/sqpmethod+ipopt",
+            "sqp/riccati+piqp", "sqp/clarabel", "sqp/hpipm"]
 
 
 def reaches_reference(o, ref, backend) -> None:
@@ -146,10 +146,11 @@ def test_backends_reach_ipopts_kkt_point(reference, backend):
     reaches_reference(o, ref, backend)
 
 
-def test_rti_steps_converge_and_are_verified_by_their_qp(reference):
+@pytest.mark.parametrize("backend", ["casadi/sqpmethod+hpipm", "casadi/sqpmethod+ipopt"])
+def test_rti_steps_converge_and_are_verified_by_their_qp(reference, backend):
     o, ref = reference
     problem = instance(o)
-    with solvers.open_session("casadi/sqpmethod+hpipm", "default") as s:
+    with solvers.open_session(backend, "default") as s:
         s.setup(o, steps=True)
         res = s.initial_plan(problem)
         assert res.success() and res.iterations == 1
