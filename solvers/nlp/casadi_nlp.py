@@ -39,13 +39,12 @@ from ..types import Profile, QPResult, Status, get_profile
 from .ocp import MultipleShootingOCP, OCPProblem, kkt_measures
 
 __all__ = ["FATROP_WARM", "NLPBackend", "NLPSession", "NLPWarmStart", "QP_PLUGINS", "SQP_MAX_ITER",
-           "SQP_MAX_ITER_LS", "backends", "parse", "profile_tol", "qp_options"]
+           "SQP_MAX_ITER_LS", "backends", "conic_plugin", "parse", "profile_tol", "qp_options"]
 
 #: the QP solvers that solve the SQP subproblems of these OCPs correctly (docs/nlp.md): CasADi
-#: conic plugins by their names, and ``ipopt`` through the ``nlpsol`` conic plugin
+#: conic plugins by their names, and NLP solvers (``_VIA_NLPSOL``) through the ``nlpsol`` plugin
 QP_PLUGINS = ("hpipm", "piqp", "osqp", "qpoases", "ipopt")
-#: CasADi conic plugin of a QP solver name that is not a plugin's own
-_CONIC_PLUGIN = {"ipopt": "nlpsol"}
+_VIA_NLPSOL = ("ipopt",)
 NLP_TOL = {"default": 1e-6}  # profiles without eps_abs: the suite's explicit NLP default
 SQP_MAX_ITER = 50
 SQP_MAX_ITER_LS = 5
@@ -90,13 +89,21 @@ def backends() -> dict[str, Callable]:
             out[f"casadi/{solver}"] = NLPBackend
     if ca.has_nlpsol("sqpmethod"):
         out.update({f"casadi/sqpmethod+{qp}": NLPBackend for qp in QP_PLUGINS
-                    if ca.has_conic(conic_plugin(qp)) and (qp != "ipopt" or ca.has_nlpsol("ipopt"))})
+                    if ca.has_conic(conic_plugin(qp)) and (qp not in _VIA_NLPSOL or ca.has_nlpsol(qp))})
     return out
 
 
 def conic_plugin(qp: str) -> str:
-    """The CasADi conic plugin that runs QP solver ``qp`` (``ipopt``: ``nlpsol``)."""
-    return _CONIC_PLUGIN.get(qp, qp)
+    """The CasADi conic plugin that runs QP solver ``qp`` (an NLP solver: ``nlpsol``)."""
+    return "nlpsol" if qp in _VIA_NLPSOL else qp
+
+
+def _ipopt_options(tol: float, max_iter: int) -> dict:
+    """IPOPT's options at tolerance ``tol`` shared by the NLP backend and the QP solver:
+    every tolerance at ``tol``, mumps, no bound relaxation, adaptive barrier, printing off."""
+    return {"print_level": 0, "sb": "yes", "tol": tol, "constr_viol_tol": tol, "dual_inf_tol": tol,
+            "compl_inf_tol": tol, "max_iter": max_iter, "linear_solver": "mumps",
+            "bound_relax_factor": 0.0, "mu_strategy": "adaptive"}
 
 
 def profile_tol(settings: str | Profile) -> float:
@@ -116,11 +123,8 @@ def qp_options(plugin: str, tol: float, *, structure: dict | None = None) -> dic
         return {"printLevel": "none", "sparse": True, "error_on_fail": False}
     if plugin == "ipopt":
         # an interior point on a convex QP: the constant Hessian and Jacobians evaluated once,
-        # no bound relaxation (the QP's bounds are the step's exact box), printing off
-        ip = {"print_level": 0, "sb": "yes", "tol": tol, "constr_viol_tol": tol, "dual_inf_tol": tol,
-              "compl_inf_tol": tol, "linear_solver": "mumps", "hessian_constant": "yes",
-              "jac_c_constant": "yes", "jac_d_constant": "yes", "bound_relax_factor": 0.0,
-              "mu_strategy": "adaptive", "max_iter": 500}
+        # no bound relaxation (the QP's bounds are the step's exact box)
+        ip = dict(_ipopt_options(tol, 500), hessian_constant="yes", jac_c_constant="yes", jac_d_constant="yes")
         return {"nlpsol": "ipopt", "nlpsol_options": {"ipopt": ip, "print_time": False},
                 "error_on_fail": False}
     if plugin == "hpipm":
@@ -217,12 +221,9 @@ class NLPBackend:
         tol = self.tol
         common = {"print_time": False, "record_time": True, "error_on_fail": False}
         if self.kind == "ipopt":
-            ip = {"print_level": 0, "sb": "yes", "tol": tol, "constr_viol_tol": tol, "dual_inf_tol": tol,
-                  "compl_inf_tol": tol, "acceptable_tol": max(tol, 1e-6) * 100,
-                  "max_iter": self.iteration_limit, "linear_solver": "mumps",
-                  "warm_start_bound_push": 1e-9, "warm_start_mult_bound_push": 1e-9,
-                  "warm_start_slack_bound_push": 1e-9, "bound_relax_factor": 0.0,
-                  "mu_strategy": "adaptive", "hessian_approximation": "exact"}
+            ip = dict(_ipopt_options(tol, self.iteration_limit), acceptable_tol=max(tol, 1e-6) * 100,
+                      warm_start_bound_push=1e-9, warm_start_mult_bound_push=1e-9,
+                      warm_start_slack_bound_push=1e-9, hessian_approximation="exact")
             if self.time_limit:
                 ip["max_wall_time"] = float(self.time_limit)
             base = dict(common, jac_g=ocp.jac_g_fn, hess_lag=ocp.hess_lag(self.hessian, triu=True))
