@@ -5,14 +5,17 @@ structure-exploiting LQ backends and the sparse QP backends, beside the peer a u
 pick instead: the numpy Riccati recursion of the same problems without their inequalities
 (``solvers.lq.solve_riccati``). Group ``lmpc-peers/two``; quote each backend's median as a
 ratio to the ``riccati-recursion`` row of the same run. A backend whose first step fails
-verification is skipped with the reason (an unverified answer is no timing)."""
+verification is skipped with the reason (an unverified answer is no timing). ``name@profile``
+runs a backend at that accuracy profile ("default" otherwise): OSQP and ProxQP fail
+verification at their own tolerances on this QP and are timed at "low" as well."""
 from __future__ import annotations
 
 import pytest
 
 N = 50
 START, ROUNDS = 20, 20
-CANDIDATES = ("riccati+piqp", "hpipm", "acados/hpipm", "piqp", "clarabel", "osqp", "proxqp")
+CANDIDATES = ("riccati+piqp", "hpipm", "acados/hpipm", "piqp", "clarabel", "osqp", "proxqp", "osqp@low",
+              "proxqp@low")
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +37,7 @@ def _installed() -> list[str]:
     import solvers
 
     have = set(solvers.available_backends())
-    return [b for b in CANDIDATES if b in have]
+    return [b for b in CANDIDATES if b.partition("@")[0] in have]
 
 
 def _stepper(fn, inst_states):
@@ -68,12 +71,13 @@ def test_lmpc_step(benchmark, case, backend):
         return
     from problems.controllers import make_controller
 
-    ctl = make_controller("lmpc", inst, backend=backend, N=N)
+    name, _, profile = backend.partition("@")
+    ctl = make_controller("lmpc", inst, backend=name, N=N, settings=profile or "default")
     try:
         out = ctl.control(START - 1, X[0])  # the warm-up step, and the verdict
         if out.info["fallback"]:
             pytest.skip(f"{backend}: the solve failed verification ({out.info['message'][:120]})")
-        benchmark.extra_info.update(backend=backend, horizon=N)
+        benchmark.extra_info.update(backend=name, settings=profile or "default", horizon=N)
         benchmark.pedantic(_stepper(ctl.control, X), rounds=ROUNDS, iterations=1)
         assert ctl.n_failures == 0, f"{backend}: {ctl.n_failures} of {ROUNDS} steps failed verification"
     finally:
