@@ -38,11 +38,13 @@ class _Stacked:
     than the products save (2 ms for the LMPC QP, N = 50), so only matrices seen twice with
     the same values are stacked: rows relinearised every step (t5.2's tension rows, the
     time-varying MPC) keep the separate products. Measured (LMPC QP, N = 50, 1800
-    variables): 175 -> 85 us per call."""
+    variables): 175 -> 85 us per call. The values are copied (to compare at the next
+    sighting) only for a caller that does not vouch for its objects."""
 
-    def __init__(self, P: sp.spmatrix, A: sp.spmatrix | None, G: sp.spmatrix | None) -> None:
+    def __init__(self, P: sp.spmatrix, A: sp.spmatrix | None, G: sp.spmatrix | None,
+                 keep_values: bool = True) -> None:
         self.refs = tuple(None if M is None else weakref.ref(M) for M in (P, A, G))
-        self.data = tuple(None if M is None else M.data.copy() for M in (P, A, G))
+        self.data = tuple(None if M is None else M.data.copy() for M in (P, A, G)) if keep_values else None
         self.K: sp.spmatrix | None = None
         self.L: sp.spmatrix | None = None
         self.n_a = 0 if A is None else A.shape[0]
@@ -56,11 +58,15 @@ class _Stacked:
     def holds(self, P: sp.spmatrix, A: sp.spmatrix | None, G: sp.spmatrix | None,
               same_objects_same_values: bool = False) -> bool:
         """Whether these are the same objects with the same values (in-place writes show;
-        the values are not compared if the caller vouches that its objects never change)."""
-        for ref, data, M in zip(self.refs, self.data, (P, A, G)):
+        the values are not compared if the caller vouches that its objects never change,
+        and cannot be if they were not kept)."""
+        if not same_objects_same_values and self.data is None:
+            return False
+        for i, (ref, M) in enumerate(zip(self.refs, (P, A, G))):
             if (ref is None) != (M is None):
                 return False
-            if M is not None and (ref() is not M or not (same_objects_same_values or np.array_equal(data, M.data))):
+            if M is not None and (ref() is not M or not (same_objects_same_values
+                                                         or np.array_equal(self.data[i], M.data))):
                 return False
         return True
 
@@ -68,21 +74,47 @@ class _Stacked:
 _CACHE: dict = {}
 
 
-def _stacked(P, A, G, same_objects_same_values: bool = False) -> _Stacked | None:
+def _stacked(P, A, G, same_objects_same_values: bool = False, values_changed: bool = False) -> _Stacked | None:
     """The stacked operators of sparse (P, A, G) if they were seen before with the same
     values, else None (dense matrices, a first sighting, or values changed since)."""
     if not sp.issparse(P) or any(M is not None and not sp.issparse(M) for M in (A, G)):
         return None
     key = (id(P), id(A), id(G))
+    if values_changed:  # the caller knows: nothing to compare, nothing worth keeping
+        _CACHE.pop(key, None)
+        return None
     hit = _CACHE.get(key)
     if hit is None or not hit.holds(P, A, G, same_objects_same_values):
         if len(_CACHE) > 32:
             _CACHE.clear()
-        _CACHE[key] = _Stacked(P, A, G)
+        _CACHE[key] = _Stacked(P, A, G, keep_values=not same_objects_same_values)
         return None
     if hit.K is None:
         hit.stack(P, A, G)
     return hit
+
+
+_TRANSPOSED: dict = {}
+
+
+def _transposed(M):
+    """``M.T`` for a dual residual, kept per matrix object while M keeps its arrays: the
+    transpose of a CSC or CSR matrix is a view of them (checked when it is made), so values
+    written into ``M.data`` in place show in it. Saves rebuilding the view per call (about
+    16 us for the NMPC QP)."""
+    if not sp.issparse(M) or M.format not in ("csc", "csr"):
+        return M.T
+    hit = _TRANSPOSED.get(id(M))
+    if hit is not None:
+        ref, arrays, T = hit
+        if ref() is M and all(a is b for a, b in zip(arrays, (M.data, M.indices, M.indptr))):
+            return T
+    T = M.T
+    if np.shares_memory(T.data, M.data) and np.shares_memory(T.indices, M.indices):
+        if len(_TRANSPOSED) > 64:
+            _TRANSPOSED.clear()
+        _TRANSPOSED[id(M)] = (weakref.ref(M), (M.data, M.indices, M.indptr), T)
+    return T
 
 
 def fill_accuracy(
@@ -91,6 +123,7 @@ def fill_accuracy(
     reference: QPResult | float | None = None,
     offset: float = 0.0,
     same_objects_same_values: bool = False,
+    values_changed: bool = False,
 ) -> QPResult:
     """Set ``objective``, residuals, duality gap and ``cost_error`` of ``res`` in place.
 
@@ -106,12 +139,14 @@ def fill_accuracy(
     cost error instead". ``same_objects_same_values``: the caller vouches that a matrix
     object it passed before holds the same values now (``Session._check`` hands a new
     object whenever values change), so the cache is checked by identity alone.
+    ``values_changed``: the caller knows these objects' values changed since it last passed
+    them (``ParametricQP.revision`` moved), so they are neither compared nor cached.
     """
     x = res.x
     if x is None or x.shape != problem.q.shape or not np.all(np.isfinite(x)):
         return res
     P, q, G, h, A, b, lb, ub = problem.P, problem.q, problem.G, problem.h, problem.A, problem.b, problem.lb, problem.ub
-    ops = _stacked(P, A, G, same_objects_same_values)
+    ops = _stacked(P, A, G, same_objects_same_values, values_changed)
     n = x.size
     if ops is not None:
         Kx = ops.K @ x
@@ -139,9 +174,9 @@ def fill_accuracy(
         else:
             r = Px.copy()
             if A is not None:
-                r += A.T @ res.y
+                r += _transposed(A) @ res.y
             if G is not None:
-                r += G.T @ res.z
+                r += _transposed(G) @ res.z
         r += q
         if res.z_box is not None and (lb is not None or ub is not None):
             r += res.z_box

@@ -297,12 +297,14 @@ class Session:
         qp, parametric, offset = prep.qp, prep.parametric, 0.0
         # matrices that came through _check are session-owned snapshots, never written;
         # the judge's own are the same objects, written in place (ParametricQP.revision)
-        trusted = qp is not None
+        trusted, changed = qp is not None, False
         if qp is None:  # LQ-native backend: judge on the sparse QP of the same LQ problem
             parametric = parametric or self._compile(prep.lq, "sparse")
             qp = parametric.problem(**_parameters(prep.lq))
-            trusted = self._judged == (parametric, parametric.revision)
-            self._judged = (parametric, parametric.revision)
+            judged = (parametric, parametric.revision)
+            trusted = self._judged == judged
+            changed = self._judged is not None and self._judged[0] is parametric and not trusted
+            self._judged = judged
         if parametric is not None:
             res.extra["form"] = parametric.form
             # the LQ cost of prep.lq: objective_offset counts the compiled LQData's const
@@ -310,7 +312,7 @@ class Session:
                       + prep.lq.const - parametric.lq.const)
             if res.x is not None and res.x.shape == qp.q.shape and "X" not in res.extra:
                 res.extra["X"], res.extra["U"] = parametric.unpack(res.x)
-        return fill_accuracy(res, qp, reference, offset, same_objects_same_values=trusted)
+        return fill_accuracy(res, qp, reference, offset, same_objects_same_values=trusted, values_changed=changed)
 
 
 @dataclass

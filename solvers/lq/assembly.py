@@ -51,7 +51,8 @@ class _Assembly:
 
     Entries are added as (rows, cols, source, flat indices, scale); a source of None means
     constant values (``scale``). Duplicated (row, col) pairs are summed. ``refresh`` writes
-    new values into the SAME csc_matrix object (data array updated in place).
+    new values into the SAME csc_matrix object (data array updated in place); where no two
+    entries share a (row, col), each part is written straight to its slots, without summing.
     """
 
     def __init__(self, shape):
@@ -87,6 +88,9 @@ class _Assembly:
         keys = np.repeat(np.arange(self.shape[1], dtype=np.int64), np.diff(M.indptr)) * self.shape[0] + M.indices
         self._target = np.searchsorted(keys, cols * self.shape[0] + rows)
         self._nnz = M.nnz
+        self._unique = np.unique(self._target).size == self._target.size == M.nnz
+        ends = np.cumsum([p[0].size for p in self.parts], dtype=np.int64)
+        self._part_targets = np.split(self._target, ends[:-1]) if self.parts else []
         self._rows, self._cols = rows, cols
         return M
 
@@ -97,6 +101,11 @@ class _Assembly:
         return M
 
     def refresh(self, M: sp.csc_matrix, arrays: dict) -> None:
+        """Write the values of ``arrays`` into M."""
+        if self._unique and M.nnz == self._nnz and M.data.shape == (self._nnz,):
+            for (rows, cols, src, flat, scale), target in zip(self.parts, self._part_targets):
+                M.data[target] = scale * arrays[src].ravel()[flat] if src is not None else scale
+            return
         vals = self.values(arrays)
         data = np.bincount(self._target, weights=vals, minlength=self._nnz)
         if M.nnz == self._nnz and M.data.shape == data.shape:

@@ -690,3 +690,28 @@ def test_riccati_long_horizon_open_loop_unstable():
     K, P = dlqr(A, B, Q, R)
     X, U, lam = solve_riccati(LQData(A=A, B=B, Q=Q, R=R, QN=P, x0=rng.standard_normal(nx), N=N))
     np.testing.assert_allclose(U, -X[:-1] @ K.T, atol=1e-8)
+
+
+@pytest.mark.parametrize("repeated", [False, True])
+def test_assembly_refresh_writes_every_slot_as_a_new_build(repeated):
+    """``_Assembly.refresh`` into the same matrix equals a build from the new values: each
+    part written straight to its slots where no (row, col) repeats, summed where one does;
+    constant parts included (every slot is overwritten)."""
+    from solvers.lq.assembly import _Assembly
+
+    rng = np.random.default_rng(5)
+
+    def assembly():
+        asm = _Assembly((4, 5))
+        asm.add([0, 1, 2], [0, 1, 2], "X", [0, 1, 2])
+        asm.add([3], [4], scale=2.0)
+        asm.add([0] if repeated else [2], [0] if repeated else [3], "Y", [1], scale=-1.0)
+        return asm
+
+    asm = assembly()
+    M = asm.build(dict(X=rng.standard_normal(3), Y=rng.standard_normal(2)))
+    assert asm._unique is (not repeated)
+    new = dict(X=rng.standard_normal(3), Y=rng.standard_normal(2))
+    M.data[:] = np.nan
+    asm.refresh(M, new)
+    np.testing.assert_array_equal(M.toarray(), assembly().build(new).toarray())

@@ -108,3 +108,36 @@ def test_stacked_sparse_products_equal_qpsolvers_and_see_in_place_writes():
             M.data *= 1.5  # in place: same objects, new values
             D *= 1.5
     assert step == 1
+
+
+def test_values_changed_and_cached_transposes_follow_the_matrices():
+    """A caller that says its objects' values changed (``values_changed``, the session's
+    judge when ``ParametricQP.revision`` moved) and one that vouches they did not
+    (``same_objects_same_values``) are both judged on the values the matrices hold now:
+    after in-place writes, and after a matrix's data array is replaced (the cached transpose
+    of the dual residual is a view of the old array then, and must not be served)."""
+    dense, known = kkt_qp(12, 5, 3, seed=11, dense=True)
+    problem = qpsolvers.Problem(sp.csc_matrix(dense.P), dense.q, sp.csc_matrix(dense.G), dense.h,
+                                sp.csc_matrix(dense.A), dense.b, dense.lb, dense.ub)
+    rng = np.random.default_rng(1)
+    x, y, z, zb = (v + 0.01 * rng.standard_normal(v.shape) for v in (known.x, known.y, known.z, known.z_box))
+
+    def check(**flags):
+        mine = fill_accuracy(result(x, y, z, z_box=zb), problem, **flags)
+        ref = fill_accuracy(result(x, y, z, z_box=zb), dense)
+        for name in ("primal_residual", "dual_residual", "duality_gap", "objective"):
+            assert getattr(mine, name) == pytest.approx(getattr(ref, name), rel=1e-12, abs=1e-14), (name, flags)
+
+    check(), check()  # stacked from the second sighting on
+    for M, D in ((problem.A, dense.A), (problem.G, dense.G)):
+        M.data *= 1.5
+        D *= 1.5
+    check(values_changed=True)
+    assert metrics._stacked(problem.P, problem.A, problem.G, True) is None  # nothing kept from before
+    check(same_objects_same_values=True), check(same_objects_same_values=True)
+    problem.G.data = problem.G.data * 2.0  # a new array: the cached transpose is stale
+    dense.G *= 2.0
+    check(values_changed=True)
+    problem.A.data *= 0.5  # in place again: the cached transpose is a view, it follows
+    dense.A *= 0.5
+    check(values_changed=True)
