@@ -223,13 +223,15 @@ class LQTracking:
         self._stage: dict[str, int] = {}  # form -> step k whose matrices the QP holds
         self._rows_behind: set[str] = set()  # forms whose tension rows predate self.lq's
         # the tensions and their Jacobian over the horizon (tension_rows="plan"): generated to C
-        # and compiled once (cached; measured 3.4 ms per step in CasADi's VM, two quads, N = 50)
+        # and compiled once (cached; measured 3.4 ms per step in CasADi's VM, two quads, N = 50),
+        # called into preallocated arrays (the numpy <-> DM round trip took 0.42 of its 0.55 ms)
         self._T_map = None
         if self.tension_rows == "plan":
+            from solvers.nlp.buffered import BufferedCall
             from solvers.nlp.codegen import compile_functions
 
             (T_jac,), _ = compile_functions(f"tension_jac_{s.n_quads}q", [_tension_jacobian(s)])
-            self._T_map = T_jac.map(N)
+            self._T_map = BufferedCall(T_jac.map(N))
 
     # ---------------------------------------------------------------- the model
     def _linearise_along_reference(self, substeps: int) -> None:
@@ -301,7 +303,7 @@ class LQTracking:
         for rewriting a QP it does not solve (``tension_rows="plan"``)."""
         if self.tension_rows != "plan":
             raise ValueError("relinearise_tensions needs tension_rows='plan'")
-        T, J = (np.asarray(a, float) for a in self._T_map(X[:-1].T, U.T))
+        T, J = self._T_map(X[:-1].T, U.T)  # views into the call's arrays, used before the next
         nT, nx = len(self._T_trim), self.nx
         J = J.reshape(nT, self.N, nx + self.nu).transpose(1, 0, 2)
         Tx, Tu = J[:, :, :nx], J[:, :, nx:]

@@ -232,12 +232,15 @@ class RiccatiFactor:
         # block-bidiagonal (block (k, k-1) = -Acl_k), and the backward pass
         # p_k - Acl_k' p_{k+1} = w_k is L' p = w with the same L. Band storage of L:
         # ab[i - j, j] = L[i, j], bandwidth 2 nx - 1.
+        # Written through its C-ordered transpose: column (k-1) nx + j of ab holds -Acl_k[:, j]
+        # in rows nx - j .. 2 nx - 1 - j, one slice per j for all k (0.07 ms at N = 50,
+        # nx = 26; a fancy-index scatter per stage took 0.30 ms).
         N, nx = self.N, self.A.shape[-1]
-        ab = np.zeros((2 * nx, N * nx), order="F")
-        r, c = np.meshgrid(np.arange(nx), np.arange(nx), indexing="ij")
-        for k in range(1, N):
-            ab[(nx + r - c).ravel(), ((k - 1) * nx + c).ravel()] = -self.Acl[k].ravel()
-        self._band = ab
+        abT = np.zeros((N * nx, 2 * nx))
+        cols = abT.reshape(N, nx, 2 * nx)  # [block, j, band row]
+        for j in range(nx):  # self._AclT: [k, j, i]
+            np.negative(self._AclT[1:, j, :], out=cols[:N - 1, j, nx - j:2 * nx - j])
+        self._band = abT.T  # F-ordered (2 nx, N nx), as LAPACK takes it
 
     @property
     def N(self) -> int:

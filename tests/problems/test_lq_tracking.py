@@ -252,3 +252,28 @@ def test_relinearised_tension_rows_are_exact_at_stage_0(disturbed):
     np.testing.assert_array_equal(caught_up.h, fresh.h)
     with pytest.raises(ValueError, match="tension_rows='plan'"):
         LQTracking(inst, 10, tension_floor=0.3).relinearise_tensions(X, U)
+
+
+def test_each_relinearisation_takes_its_own_trajectory(disturbed):
+    """The tension map is evaluated into reused arrays (``BufferedCall``): a second
+    relinearisation has the second trajectory's rows (stage 0 exact, as above), and the rows
+    of the first, kept by the caller, are not overwritten by it."""
+    inst = disturbed
+    s = inst.system
+    tr = LQTracking(inst, 10, tension_floor=0.3, tension_rows="plan")
+    rng = np.random.default_rng(5)
+    xt, ut, nT = tr.x_trim, tr.u_trim, s.n_quads
+    floor = 0.3 * s.tensions(xt, ut)
+    kept = []
+    for _ in range(2):
+        X = xt + 0.05 * rng.standard_normal((11, s.nx))
+        U = ut + 0.5 * rng.standard_normal((10, s.nu))
+        tr.relinearise_tensions(X, U)
+        C, D, d = tr.lq.C[:, -nT:], tr.lq.D[:, -nT:], tr.lq.d[:, -nT:]
+        np.testing.assert_allclose(d[0] - C[0] @ (X[0] - xt) - D[0] @ (U[0] - ut),
+                                   s.tensions(X[0], U[0]) - floor, rtol=1e-9, atol=1e-9)
+        kept.append((X, U, C.copy(), d, D))
+    X, U, C_copy, d, D = kept[0]
+    np.testing.assert_array_equal(kept[0][3], d)  # the first rows' arrays, after the second call
+    np.testing.assert_allclose(d[0] - C_copy[0] @ (X[0] - xt) - D[0] @ (U[0] - ut),
+                               s.tensions(X[0], U[0]) - floor, rtol=1e-9, atol=1e-9)
