@@ -72,21 +72,29 @@ class OCPDerivatives:
         a QP solver's pattern holds every variable)."""
         return ca.DM(ca.Sparsity.diag(self.n_w), 0.0) + ca.DM(self.H_gn)
 
+    def constant_jacobian(self) -> ca.DM:
+        """d g / d w with the stage values F(x_k, u_k) and h(x_k, u_k) held: the linear rows'
+        entries (g is linear in w, p and the stage values), a constant."""
+        if "jac_const" not in self._fns:
+            N, nx, w, p = self.N, self.nx, self.w_sym, self.p_sym
+            Xn, Hn = ca.MX.sym("Xn", nx, N), ca.MX.sym("Hn", self.nh, N)
+            fn = ca.Function("Jc", [w, p, Xn, Hn], [ca.jacobian(self._g_of(w, p, Xn, Hn), w)])
+            self._fns["jac_const"] = ca.DM(fn(np.zeros(self.n_w), np.zeros(self.n_p), np.zeros((nx, N)),
+                                              np.zeros((self.nh, N))))
+        return self._fns["jac_const"]
+
     def _jacobian(self) -> tuple[ca.MX, ca.MX]:
         """(g, jac_g) from one mapped call of the compiled F_jac, scattered into the NLP's
         pattern; the linear rows' entries are constants."""
         if "jac_g" in self._fns:
             d = self._fns["jac_g"]
             return d["g"], d["J"]
-        N, nx = self.N, self.nx
+        N = self.N
         w, p = self.w_sym, self.p_sym
         F_jac = self._library("jac")["F_jac"]
         jsp = self.model.F_jac.sparsity_out(1)
         Xnext, Jall = F_jac.map(N)(self.Xw, self.Uw)  # (nx, N), (nx, N*(nx+nu))
-        Xn, Hn = ca.MX.sym("Xn", nx, N), ca.MX.sym("Hn", self.nh, N)
-        # constant part: d g / d w with the gaps' F values held (g is linear in w, p, Xn, Hn)
-        Jc = ca.DM(ca.Function("Jc", [w, p, Xn, Hn], [ca.jacobian(self._g_of(w, p, Xn, Hn), w)])(
-            np.zeros(self.n_w), np.zeros(self.n_p), np.zeros((nx, N)), np.zeros((self.nh, N))))
+        Jc = self.constant_jacobian()
         r, c = (np.asarray(a, int) for a in Jc.sparsity().get_triplet())
         rows, cols, srcs = [r], [c], [np.arange(len(r))]
         n_c = len(r)

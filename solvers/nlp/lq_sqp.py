@@ -22,7 +22,9 @@ in how the step's QP is solved):
   (:meth:`MultipleShootingOCP.kkt_residuals`, the measure every NLP backend is verified by):
   the primal and the dual residual (unscaled inf-norms) within the profile's NLP tolerance;
   complementarity is the QPs' (each verified) and the session's verdict checks it at the
-  profile's tolerance. Measured: a complementarity test at 1e-6 never passes on the Table
+  profile's tolerance. The test takes the stage Jacobians the line search evaluated at the
+  accepted point (no second evaluation); the session's verdict on the answer evaluates
+  its own. Measured: a complementarity test at 1e-6 never passes on the Table
   5.2 approach, where slack multipliers near rho = 1e4 turn the QP's 1e-10 position error
   into 1.4e-6. Or ``max_iter`` (default ``SQP_MAX_ITER`` = 50) iterations, or the time limit;
 - every step's QP is judged by the inner session (the solver's status and its residuals
@@ -142,7 +144,7 @@ class LQSQPBackend(LQStepBackend):
                 w, ev, f0, v0 = wt, evt, ft, vt  # the accepted point's stage values and merit terms
                 lam_g += alpha * (sol["lam_g"] - lam_g)
                 lam_x += alpha * (sol["lam_x"] - lam_x)
-                pr, du, gap, f = ocp.kkt_residuals(w, p, lam_g, lam_x)
+                pr, du, gap, f = ocp.kkt_residuals(w, p, lam_g, lam_x, evals=ev)  # ev: at w already
                 if pr <= self.tol and du <= self.tol:  # sqpmethod's test (tol_pr, tol_du)
                     status = Status.OPTIMAL
                     break

@@ -42,6 +42,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+import scipy.sparse as sp
 
 from . import codegen
 from .buffered import BufferedCall
@@ -415,27 +416,62 @@ class MultipleShootingOCP(OCPDerivatives):
         return out[0] if len(out) == 1 else tuple(out)
 
     # ------------------------------------------------------------------ accuracy
-    def _kkt_fn(self) -> ca.Function:
+    def _kkt_parts(self) -> dict:
+        """What :meth:`lagrangian_values` reuses: the stage functions' mapped calls, the constant
+        Jacobian's transpose (CSR), the rows and variables of each stage's F and h."""
         if "kkt" not in self._fns:
-            w, p = self.w_sym, self.p_sym
-            lam_g, lam_x = ca.MX.sym("lam_g", self.n_g), ca.MX.sym("lam_x", self.n_w)
-            g, J = self._jacobian()
-            grad = ca.gradient(self.f_expr, w) + ca.mtimes(J.T, lam_g) + lam_x
-            fn = ca.Function("kkt", [w, p, lam_g, lam_x], [g, grad, self.f_expr])
-            self._fns["kkt"] = {"f": fn, "call": BufferedCall(fn)}
-        return self._fns["kkt"]["f"]
+            lib, N = self._library("jac"), self.N
+            st = self.stages[:N]
+            self._fns["kkt"] = {
+                "fjac": BufferedCall(lib["F_jac"].map(N)),
+                "hjac": BufferedCall(lib["h_jac"].map(N)) if self.nh else None,
+                "grad_f": BufferedCall(self._grad_f),
+                "JcT": sp.csr_matrix(self.constant_jacobian().sparse()).T.tocsr(),
+                "xu": np.stack([np.concatenate([s.x, s.u]) for s in st]),  # (N, nx + nu)
+                "gap": np.stack([s.gap for s in st]),  # (N, nx)
+                "h": np.stack([s.h for s in st]) if self.nh else None}  # (N, nh)
+        return self._fns["kkt"]
 
-    def kkt_residuals(self, w: np.ndarray, p: np.ndarray, lam_g: np.ndarray, lam_x: np.ndarray
-                      ) -> tuple[float, float, float, float]:
+    def lagrangian_values(self, w: np.ndarray, p: np.ndarray, lam_g: np.ndarray, lam_x: np.ndarray,
+                          evals: tuple | None = None) -> tuple[np.ndarray, np.ndarray, float]:
+        """(g, ``grad f + J'lam_g + lam_x``, f) at (w, p, lam), CasADi's signs.
+
+        ``evals``: the stage values and Jacobians at w (F values (nx, N), their Jacobian
+        (nx, N (nx + nu)), h values, h Jacobian; the last two None without path rows), as
+        the LQ step's ``evaluate`` returns them, where the caller has them (an SQP at its
+        accepted point); otherwise evaluated here (one mapped call each). J'lam_g is taken
+        stage by stage: the constant rows' part, minus dF/d(x_k, u_k)' times the gap rows'
+        multipliers, plus dh/d(x_k, u_k)' times the path rows'."""
+        kp = self._kkt_parts()
+        w = np.asarray(w, float).ravel()
+        lam_g, lam_x = np.asarray(lam_g, float).ravel(), np.asarray(lam_x, float).ravel()
+        if evals is None:
+            X, U, _ = self.unpack(w)
+            Xn, Jac = kp["fjac"](X[:-1].T, U.T)
+            Hv, HJ = kp["hjac"](X[:-1].T, U.T) if self.nh else (None, None)
+        else:
+            Xn, Jac, Hv, HJ = evals
+        N, nxu = self.N, self.nx + self.nu
+        g = self.constraint_values(w, p, Xn, Hv)
+        f, grad = kp["grad_f"](w, p)
+        grad = grad.ravel() + kp["JcT"] @ lam_g + lam_x
+        stage = -np.einsum("ikj,ki->kj", np.asarray(Jac).reshape(self.nx, N, nxu), lam_g[kp["gap"]])
+        if self.nh:
+            stage += np.einsum("ikj,ki->kj", np.asarray(HJ).reshape(self.nh, N, nxu), lam_g[kp["h"]])
+        grad[kp["xu"]] += stage  # each stage's (x_k, u_k) once: no index repeats
+        return g, grad, float(f[0, 0])
+
+    def kkt_residuals(self, w: np.ndarray, p: np.ndarray, lam_g: np.ndarray, lam_x: np.ndarray,
+                      evals: tuple | None = None) -> tuple[float, float, float, float]:
         """(primal residual, dual residual, complementarity, objective) at (w, lam), unscaled:
         the max violation of the rows and bounds; the inf-norm of ``grad f + J'lam_g +
-        lam_x`` (CasADi's signs) and of any multiplier pushing on an absent bound; the max
-        of |lam| times the distance to the bound its sign says is active."""
-        self._kkt_fn()
-        g, grad, f = (a.ravel() for a in self._fns["kkt"]["call"](w, p, lam_g, lam_x))
+        lam_x`` (:meth:`lagrangian_values`, ``evals`` as there) and of any multiplier pushing
+        on an absent bound; the max of |lam| times the distance to the bound its sign says
+        is active."""
+        g, grad, f = self.lagrangian_values(w, p, lam_g, lam_x, evals)
         pr, du, gap = kkt_measures(np.asarray(w, float).ravel(), g, grad, np.asarray(lam_g, float).ravel(),
                                    np.asarray(lam_x, float).ravel(), self.lbg, self.ubg, self.lbx, self.ubx)
-        return pr, du, gap, float(f[0])
+        return pr, du, gap, f
 
     def primal_residual(self, w: np.ndarray, p: np.ndarray) -> float:
         """Max violation of the rows and bounds at w (no derivatives: one mapped F call)."""

@@ -77,6 +77,37 @@ def test_exact_hessian_carries_the_path_curvature():
     assert np.abs(H).max() > 0  # the path curvature is there (lam on the gap rows is zero)
 
 
+@pytest.mark.parametrize("compiled", ["none", "first-order"])
+def test_lagrangian_values_equal_ad_of_the_nlp(compiled):
+    """lagrangian_values (what kkt_residuals, the verdict on every NLP answer, measures)
+    assembles J'lam stage by stage from the stage Jacobians; here it is CasADi's AD of
+    f + lam_g'g + lam_x'w on the NLP's own expressions, with the path and soft rows, at a
+    random point and multipliers. Given stage evaluations are what it uses."""
+    o = ocp(compiled)
+    rng = np.random.default_rng(2)
+    w, p = rng.standard_normal(o.n_w), instance(o).p
+    lam_g, lam_x = rng.standard_normal(o.n_g), rng.standard_normal(o.n_w)
+    nlp = o.nlp
+    lg, lx = ca.MX.sym("lg", o.n_g), ca.MX.sym("lx", o.n_w)
+    lag = nlp["f"] + ca.dot(lg, nlp["g"]) + ca.dot(lx, nlp["x"])
+    ref = ca.Function("ref", [nlp["x"], nlp["p"], lg, lx], [nlp["g"], ca.gradient(lag, nlp["x"]), nlp["f"]])
+    g_ref, grad_ref, f_ref = (np.asarray(a).ravel() for a in ref(w, p, lam_g, lam_x))
+    g, grad, f = o.lagrangian_values(w, p, lam_g, lam_x)
+    scale = np.abs(grad_ref).max()
+    np.testing.assert_allclose(g, g_ref, rtol=1e-12, atol=1e-12 * np.abs(g_ref).max())
+    np.testing.assert_allclose(grad, grad_ref, rtol=1e-12, atol=1e-12 * scale)
+    assert f == pytest.approx(float(f_ref[0]), rel=1e-12)
+    assert o.kkt_residuals(w, p, lam_g, lam_x)[1] == pytest.approx(np.abs(grad_ref).max(), rel=1e-12)
+
+    X, U, _ = o.unpack(w)
+    lib = o._library("jac")
+    evals = [np.asarray(a) for a in (*lib["F_jac"].map(N)(X[:-1].T, U.T), *lib["h_jac"].map(N)(X[:-1].T, U.T))]
+    np.testing.assert_allclose(o.lagrangian_values(w, p, lam_g, lam_x, evals)[1], grad, rtol=1e-12,
+                               atol=1e-12 * scale)
+    evals[1] = evals[1] * 1.01  # someone else's Jacobian: the answer follows it
+    assert np.abs(o.lagrangian_values(w, p, lam_g, lam_x, evals)[1] - grad).max() > 1e-6 * scale
+
+
 @pytest.fixture(scope="module")
 def reference():
     o = ocp()
