@@ -59,7 +59,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..nlp.casadi_nlp import SQP_MAX_ITER, NLPWarmStart, profile_tol
-from ..nlp.ocp import MultipleShootingOCP, OCPProblem, kkt_measures
+from ..nlp.accuracy import kkt_measures
+from ..nlp.ocp import MultipleShootingOCP, OCPProblem
 from ..types import Profile, Status
 from . import build
 from .build import COMP_FLOOR, INF, Build, Handle, StageBuffers, column_major

@@ -36,7 +36,8 @@ import casadi as ca
 import numpy as np
 
 from ..types import Profile, QPResult, Status, get_profile
-from .ocp import MultipleShootingOCP, OCPProblem, kkt_measures
+from .accuracy import kkt_measures
+from .ocp import MultipleShootingOCP, OCPProblem
 
 __all__ = ["FATROP_WARM", "NLPBackend", "NLPSession", "NLPWarmStart", "QP_PLUGINS", "SQP_MAX_ITER",
            "SQP_MAX_ITER_LS", "backends", "conic_plugin", "parse", "profile_tol", "qp_options"]
