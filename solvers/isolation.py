@@ -181,6 +181,9 @@ class IsolatedSession(Session):
                 self._sent[key] = M
         return out
 
+    def _prepare_backend(self, problem: Any) -> None:
+        """Nothing: the backend lives in the worker, which builds in its first solve."""
+
     def _call(self, payload: Any, warm: WarmStart | None) -> tuple[RawSolution, float]:
         if self._closed:
             return RawSolution(Status.ERROR, message="session is closed"), 0.0

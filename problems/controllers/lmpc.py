@@ -139,6 +139,7 @@ class LMPCController(Controller):
         self.accepts = getattr(self.session, "accepts", "qp")
         self.form = "sparse" if self.accepts == "lq" else (form or getattr(self.session, "lq_form", "sparse"))
         qp = self.ocp.qp(self.form)  # compile now: part of the timed setup
+        self.session.prepare(qp)  # and the backend's build where it has one (acados' generated solver)
         self._layout = _StageLayout.of(qp) if self.form == "sparse" else None
         self._plan: tuple[np.ndarray, np.ndarray] | None = None  # absolute (X, U)
         self._plan_k = -1

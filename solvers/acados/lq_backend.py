@@ -67,6 +67,7 @@ class AcadosLQBackend(Backend):
         self._form: _Form | None = None
         self._h: Handle | None = None
         self._dyn: tuple | None = None
+        self._built_unreported = False
 
     # ------------------------------------------------------------------ structure and data
     def _prepare(self, lq: Any) -> str:
@@ -211,6 +212,11 @@ class AcadosLQBackend(Backend):
             self._dyn = (lq.A, lq.B, lq.c)
 
     # ------------------------------------------------------------------ solve
+    def prepare(self, problem: Any) -> None:
+        """Generate and build (or load from the cache) the solver for this LQData's layout now."""
+        if isinstance(problem, _lq_module().LQData) and problem.blocks is None:
+            self._built_unreported = self._prepare(problem) == "setup"
+
     def solve(self, problem: Any, warm: WarmStart | None) -> RawSolution:
         """Solve an LQData with the generated acados solver, rebuilt only when the layout changes."""
         lq_mod = _lq_module()
@@ -236,8 +242,9 @@ class AcadosLQBackend(Backend):
         if code not in (0, 2) and status is Status.OPTIMAL:
             text, status = f"acados status {code}", Status.ERROR
         extra: dict[str, Any] = {"update": how, "acados_status": code}
-        if how == "setup" and self.build is not None:
-            extra["build"] = dict(self.build.__dict__)
+        if (how == "setup" or self._built_unreported) and self.build is not None:
+            extra["build"] = dict(self.build.__dict__)  # the first solve reports a build done in prepare
+        self._built_unreported = False
         out = RawSolution(status, iterations=qp_iter, setup_time=setup_time, solve_time=solve_time,
                           message=text, extra=extra)
         if status not in (Status.ERROR, Status.INFEASIBLE):

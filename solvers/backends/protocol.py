@@ -66,6 +66,12 @@ class Backend(abc.ABC):
     def solve(self, problem: Any, warm: WarmStart | None) -> RawSolution:
         """Solve ``problem``, reusing whatever setup is still valid; may raise."""
 
+    def prepare(self, problem: Any) -> None:
+        """Build what depends only on ``problem``'s structure (generated code, a compiled
+        solver) before the first solve, so that a caller's setup time holds it; may raise.
+        The default does nothing: most backends set up in their first solve, timed there
+        as its ``setup_time``."""
+
     def close(self) -> None:
         """Release solver resources."""
 

@@ -167,6 +167,23 @@ class Session:
             callback(self, problem, result)
         return result
 
+    def prepare(self, problem: Any) -> float:
+        """Let the backend build what depends on ``problem``'s structure now (acados'
+        generated solver), before the first solve; the seconds it took. A failure is not
+        raised: the first solve meets it again and records it in its result."""
+        t0 = time.perf_counter()
+        try:
+            self._prepare_backend(problem)
+        except Exception:  # noqa: BLE001 - reported by the solve that follows
+            pass
+        return time.perf_counter() - t0
+
+    def _prepare_backend(self, problem: Any) -> None:
+        """The backend's ``prepare`` on the payload a solve would hand it; nothing (no
+        conversion either) for backends without one."""
+        if self._backend is not None and type(self._backend).prepare is not Backend.prepare:
+            self._backend.prepare(self._prepare(problem).payload)
+
     def _prepare(self, problem: Any) -> _Prepared:
         if isinstance(problem, qpsolvers.Problem):
             problem = self._check(problem)

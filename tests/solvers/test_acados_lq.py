@@ -73,6 +73,21 @@ def test_acados_lq_equals_clarabel_on_a_generic_lq(seed):
         assert res.z is not None and np.abs(res.z).max() > 1e-3  # rows active
 
 
+def test_prepare_builds_before_the_first_solve_which_reports_the_build():
+    """Session.prepare makes the generated solver for an LQ layout (the LMPC's setup calls
+    it, so the build counts as setup, not as step 0); the first solve then only sets
+    values, says so, still carries the build's record, and equals Clarabel."""
+    lq = constrained_lq(0)
+    lq2 = dataclasses.replace(lq, Q=2.0 * lq.Q)  # the step's data differ from the prepared
+    with session() as s:
+        assert s.prepare(lq) >= 0.0
+        res = s.solve(lq2)
+        again = s.solve(lq2)
+    assert res.extra["update"] == "values" and "build" in res.extra
+    assert again.extra["update"] == "vectors" and "build" not in again.extra
+    assert_same(res, reference(lq2))
+
+
 def test_negated_rows_pair_into_two_sided_rows_as_a_pairwise_search_finds_them():
     """_Rows.of (one hash per row) against the definition, on a pair with 0.0 against -0.0, a
     negated pair whose soft flags differ (no pair), a negation at one stage only (no pair)

@@ -189,3 +189,32 @@ def test_session_observers_see_every_solve_and_are_removed_on_exit():
         s.solve(qp)  # no observer any more
     assert len(seen) == 2 and len(inner) == 1
     assert seen[0][0] is s and seen[0][1] is qp and seen[0][2] is first
+
+
+def test_prepare_hands_the_backend_the_solve_payload_and_keeps_its_failure_for_the_solve():
+    """Session.prepare gives the backend's ``prepare`` what ``solve`` would get (here the
+    qpsolvers.Problem of the LQ's sparse form); a prepare that raises does not raise, and
+    the solve after it is the backend's own verdict. Backends without a prepare are not
+    called at all (no conversion is done for them)."""
+    from solvers.backends import Session
+    from solvers.backends.clarabel_native import ClarabelBackend
+    from solvers.types import get_profile
+
+    seen = []
+
+    class Recording(ClarabelBackend):
+        def prepare(self, problem):
+            seen.append(problem)
+
+    class Failing(ClarabelBackend):
+        def prepare(self, problem):
+            raise RuntimeError("no compiler")
+
+    lq = tracking_lq(np.eye(2), np.array([[0.0], [1.0]]), np.eye(2), np.eye(1), None, np.ones(2),
+                     x_ref=np.zeros((6, 2)), N=5, u_lb=-np.ones(1), u_ub=np.ones(1))
+    qp = lq.compile("sparse")
+    for cls in (Recording, Failing):
+        with Session("clarabel", cls, get_profile("default"), None) as s:
+            assert s.prepare(qp) >= 0.0
+            assert s.solve(qp).success("default")
+    assert len(seen) == 1 and isinstance(seen[0], qpsolvers.Problem) and seen[0].P.shape == qp.problem().P.shape
