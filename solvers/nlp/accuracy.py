@@ -18,14 +18,11 @@ class OCPAccuracy:
     """KKT residuals, cost, constraint values and violation of the OCP at a point."""
 
     def _kkt_parts(self) -> dict:
-        """What :meth:`lagrangian_values` reuses: the stage functions' mapped calls, the constant
+        """What :meth:`lagrangian_values` reuses: the cost gradient's call, the constant
         Jacobian's transpose (CSR), the rows and variables of each stage's F and h."""
         if "kkt" not in self._fns:
-            lib, N = self._library("jac"), self.N
-            st = self.stages[:N]
+            st = self.stages[:self.N]
             self._fns["kkt"] = {
-                "fjac": BufferedCall(lib["F_jac"].map(N)),
-                "hjac": BufferedCall(lib["h_jac"].map(N)) if self.nh else None,
                 "grad_f": BufferedCall(self._grad_f),
                 "JcT": sp.csr_matrix(self.constant_jacobian().sparse()).T.tocsr(),
                 "xu": np.stack([np.concatenate([s.x, s.u]) for s in st]),  # (N, nx + nu)
@@ -39,19 +36,14 @@ class OCPAccuracy:
 
         ``evals``: the stage values and Jacobians at w (F values (nx, N), their Jacobian
         (nx, N (nx + nu)), h values, h Jacobian; the last two None without path rows), as
-        the LQ step's ``evaluate`` returns them, where the caller has them (an SQP at its
-        accepted point); otherwise evaluated here (one mapped call each). J'lam_g is taken
+        :meth:`stage_jacobians` returns them, where the caller has them (an SQP at its
+        accepted point); otherwise evaluated here. J'lam_g is taken
         stage by stage: the constant rows' part, minus dF/d(x_k, u_k)' times the gap rows'
         multipliers, plus dh/d(x_k, u_k)' times the path rows'."""
         kp = self._kkt_parts()
         w = np.asarray(w, float).ravel()
         lam_g, lam_x = np.asarray(lam_g, float).ravel(), np.asarray(lam_x, float).ravel()
-        if evals is None:
-            X, U, _ = self.unpack(w)
-            Xn, Jac = kp["fjac"](X[:-1].T, U.T)
-            Hv, HJ = kp["hjac"](X[:-1].T, U.T) if self.nh else (None, None)
-        else:
-            Xn, Jac, Hv, HJ = evals
+        Xn, Jac, Hv, HJ = evals if evals is not None else self.stage_jacobians(*self.unpack(w)[:2])
         N, nxu = self.N, self.nx + self.nu
         g = self.constraint_values(w, p, Xn, Hv)
         f, grad = kp["grad_f"](w, p)

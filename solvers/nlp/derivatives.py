@@ -39,6 +39,8 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
+from .buffered import BufferedCall
+
 __all__ = ["OCPDerivatives"]
 
 
@@ -71,6 +73,20 @@ class OCPDerivatives:
         """The cost's Hessian as a CasADi DM with the whole diagonal in its pattern (so that
         a QP solver's pattern holds every variable)."""
         return ca.DM(ca.Sparsity.diag(self.n_w), 0.0) + ca.DM(self.H_gn)
+
+    def stage_jacobians(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray | None, ...]:
+        """(F values (nx, N), their Jacobian (nx, N (nx + nu)), h values, h Jacobian; the
+        last two None without path rows) of stages k < N at states X (N+1, nx) and inputs
+        U (N, nu): one mapped call each of the compiled functions, into reused arrays
+        (views, overwritten by the next call: copy what must outlive it)."""
+        if "stage_jac" not in self._fns:
+            lib, N = self._library("jac"), self.N
+            self._fns["stage_jac"] = (BufferedCall(lib["F_jac"].map(N)),
+                                      BufferedCall(lib["h_jac"].map(N)) if self.nh else None)
+        fjac, hjac = self._fns["stage_jac"]
+        Xn, Jac = fjac(X[:-1].T, U.T)
+        Hv, HJ = hjac(X[:-1].T, U.T) if hjac is not None else (None, None)
+        return Xn, Jac, Hv, HJ
 
     def constant_jacobian(self) -> ca.DM:
         """d g / d w with the stage values F(x_k, u_k) and h(x_k, u_k) held: the linear rows'

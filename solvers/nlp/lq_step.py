@@ -39,7 +39,6 @@ from typing import Any, Callable
 import numpy as np
 
 from ..types import Profile, Status
-from .buffered import BufferedCall
 from .ocp import MultipleShootingOCP, OCPProblem
 
 __all__ = ["INNER_FAMILIES", "LQStepBackend", "backends"]
@@ -126,9 +125,6 @@ class LQStepBackend:
 
         self._ocp = ocp
         self.rows = _Rows(ocp)
-        # buffered (no DM round trip: 2.5 of the 3.8 ms of a two-quad N = 50 Jacobian call)
-        self._fjac = BufferedCall(ocp._library("jac")["F_jac"].map(ocp.N))
-        self._hjac = BufferedCall(ocp._library("jac")["h_jac"].map(ocp.N)) if ocp.nh else None
         N, nx, nu = ocp.N, ocp.nx, ocp.nu
         soft = np.zeros(nx, bool)
         soft[ocp.i_soft] = True
@@ -162,11 +158,7 @@ class LQStepBackend:
     def evaluate(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, ...]:
         """(F values (nx, N), their Jacobian (nx, N (nx + nu)), h values, h Jacobian; the
         last two None without path rows) of the stages at (X, U), as new arrays."""
-        Xn, Jac = (a.copy() for a in self._fjac(X[:-1].T, U.T))
-        if self._hjac is None:
-            return Xn, Jac, None, None
-        Hv, HJ = (a.copy() for a in self._hjac(X[:-1].T, U.T))
-        return Xn, Jac, Hv, HJ
+        return tuple(None if a is None else a.copy() for a in self._ocp.stage_jacobians(X, U))
 
     def gauss_newton_step(self, problem: OCPProblem, warm: Any, evals: tuple | None = None
                           ) -> tuple[dict | None, dict, str | None]:
