@@ -12,6 +12,7 @@ import casadi as ca
 import numpy as np
 
 from ..backends import _lq_module
+from ..lq.validation import check_twin_values
 from . import build
 from .build import INF
 
@@ -25,7 +26,10 @@ def _same(a: Any, b: Any) -> bool:
 @dataclass
 class _Rows:
     """The C/D rows as acados rows: ``up[j]`` the LQ row giving row j's upper side (d),
-    ``lo[j]`` the LQ row giving its lower side (-d of the negated twin), -1 where absent."""
+    ``lo[j]`` the LQ row giving its lower side (-d of the negated twin), -1 where absent.
+    The twins are ``LQData.cd_twins`` where declared (the first of a pair is the upper
+    side), else found from the values: a linearisation at zero (a solver built before the
+    first step) has no values to tell the pairs by."""
 
     up: np.ndarray
     lo: np.ndarray
@@ -36,6 +40,11 @@ class _Rows:
             return cls(np.zeros(0, int), np.zeros(0, int))
         fin = np.isfinite(lq.d).any(axis=0)
         rows = [i for i in range(lq.nc) if fin[i]]
+        if lq.cd_twins is not None:  # declared: the pairs need no values to be found
+            check_twin_values(lq.cd_twins, lq.C, lq.D)  # (update_matrices does not check them)
+            up = [i for i in rows if not (0 <= lq.cd_twins[i] < i and fin[lq.cd_twins[i]])]
+            return cls(np.array(up, int), np.array([lq.cd_twins[i] if lq.cd_twins[i] >= 0 and fin[lq.cd_twins[i]]
+                                                    else -1 for i in up], int))
         # row i's coefficients over the horizon, as bytes (+ 0.0 makes -0.0 equal to 0.0, as
         # array_equal has it): the twin of i is the first free row whose bytes are -i's
         V = np.concatenate([lq.C.transpose(1, 0, 2).reshape(lq.nc, -1),

@@ -10,7 +10,7 @@ import numpy as np
 
 from .assembly import _SoftLayout
 from .parametric import ParametricQP
-from .validation import _check_finite, _check_sym_psd, _float_array, _normalize_blocks, _stages
+from .validation import _check_finite, _check_sym_psd, _float_array, _normalize_blocks, _stages, _twins
 
 _NO_REPR = dict(repr=False)
 
@@ -45,6 +45,10 @@ class LQData:
                                   C or D may be omitted (zeros), d is required with them
     soft_x    (nx,) bool          bool or mask: soften these state bounds
     soft_cd   (nc,) bool          bool or mask: soften these C/D rows
+    cd_twins  (nc,) int or None   declared two-sided rows: cd_twins[i] = j says row j is
+                                  row i negated (C, D) at every stage, the other side of one
+                                  row lo <= C x + D u <= hi (-1: no twin); None: undeclared
+                                  (a backend that pairs rows finds the pairs from the values)
     rho       (nx+nc,)            scalar or array, > 0: linear (exact) penalty weights
     rho_quad  (nx+nc,)            scalar or array, >= 0: quadratic penalty weights
     blocks    tuple or None       move blocking, lengths summing to N (all ones -> None)
@@ -80,6 +84,7 @@ class LQData:
     d: Any = field(default=None, **_NO_REPR)
     soft_x: Any = field(default=False, **_NO_REPR)
     soft_cd: Any = field(default=False, **_NO_REPR)
+    cd_twins: Any = field(default=None, **_NO_REPR)
     rho: Any = field(default=1e4, **_NO_REPR)
     rho_quad: Any = field(default=0.0, **_NO_REPR)
     blocks: Sequence[int] | None = None
@@ -189,6 +194,7 @@ class LQData:
         # ---- soft constraints and penalties
         self.soft_x = self._mask("soft_x", self.soft_x, nx)
         self.soft_cd = self._mask("soft_cd", self.soft_cd, nc)
+        self.cd_twins = _twins(self.cd_twins, self.C, self.D, self.soft_cd)
         self.rho = self._weights("rho", self.rho, nx + nc, strict=True)
         self.rho_quad = self._weights("rho_quad", self.rho_quad, nx + nc, strict=False)
         self.blocks = _normalize_blocks(self.blocks, N)
@@ -293,7 +299,7 @@ class LQData:
         return 0 if self.d is None else self.d.shape[-1]
 
     #: fields that, with the finite pattern of d, make a problem's layout (its values may change)
-    LAYOUT = ("u_lb", "u_ub", "x_lb", "x_ub", "soft_x", "soft_cd", "rho", "rho_quad")
+    LAYOUT = ("u_lb", "u_ub", "x_lb", "x_ub", "soft_x", "soft_cd", "cd_twins", "rho", "rho_quad")
 
     def same_layout(self, other: "LQData") -> bool:
         """Whether ``other`` has this problem's layout: sizes, move blocks, bounds, soft masks

@@ -249,7 +249,9 @@ class ParametricQP(_SparseForm, _CondensedForm):
         nonzeros outside the stored pattern raise ValueError (compile with
         ``dense_blocks=True`` to allow any values). Condensed form: Phi, Gamma, P, G are
         recomputed and written into the existing arrays. ``d`` must keep its pattern of
-        finite entries (which rows exist); its values may change (a relinearised row).
+        finite entries (which rows exist); its values may change (a relinearised row). New C
+        and D must keep the declared twins (``LQData.cd_twins``) negations of each other: not
+        checked here, but by the backends that rely on them.
         """
         lq = self.lq
         N, nx, nu, nc = lq.N, lq.nx, lq.nu, lq.nc

@@ -61,6 +61,45 @@ def _check_sym_psd(name: str, M: np.ndarray, psd: bool = True) -> np.ndarray:
     return M
 
 
+def _twins(val: Any, C: np.ndarray | None, D: np.ndarray | None, soft: np.ndarray) -> np.ndarray | None:
+    """``LQData.cd_twins`` checked: (nc,) ints, -1 or another row, paired both ways, of the
+    same softness, and each pair's rows negations of each other (:func:`check_twin_values`)."""
+    if val is None:
+        return None
+    nc = 0 if C is None else C.shape[1]
+    a = np.asarray(val)
+    if a.shape != (nc,) or (a.size and a.dtype.kind not in "iu"):
+        raise ValueError(f"cd_twins: expected an integer array of shape ({nc},) (the C/D rows), "
+                         f"got {a.dtype} of shape {a.shape}")
+    a = a.astype(int)
+    if np.any((a < -1) | (a >= nc)):
+        raise ValueError(f"cd_twins: entries must be -1 (no twin) or a row index below {nc}")
+    i = np.flatnonzero(a >= 0)
+    j = a[i]
+    if np.any(j == i) or np.any(a[j] != i):
+        bad = int(i[(j == i) | (a[j] != i)][0])
+        raise ValueError(f"cd_twins: row {bad} is paired with row {int(a[bad])}, which is not paired "
+                         f"back with it (cd_twins[cd_twins[i]] must be i, and no row its own twin)")
+    if np.any(soft[i] != soft[j]):
+        raise ValueError(f"cd_twins: row {int(i[soft[i] != soft[j]][0])} and its twin differ in soft_cd")
+    check_twin_values(a, C, D)
+    return a
+
+
+def check_twin_values(twins: np.ndarray, C: np.ndarray, D: np.ndarray) -> None:
+    """Raise ValueError unless each declared pair's C and D rows are negations of each other
+    at every stage. LQData checks it when built; ``ParametricQP.update_matrices`` does not
+    (about 90 us at N = 50, every relinearised step), so a backend that relies on the pairs
+    checks it where it reads them (acados' row layout)."""
+    i = np.flatnonzero(twins >= 0)
+    for name, M in (("C", C), ("D", D)):
+        off = np.flatnonzero(np.any(M[:, i] != -M[:, twins[i]], axis=(0, 2))) if len(i) else ()
+        if len(off):
+            r = int(i[off[0]])
+            raise ValueError(f"cd_twins: row {int(twins[r])} is declared row {r} negated, but their {name} "
+                             "rows are not negations of each other; fix the rows or the declaration")
+
+
 def _unique_stages(M: np.ndarray) -> np.ndarray:
     """Indices of a representative set of stages (all stages unless they are all equal)."""
     if M.shape[0] > 1 and np.array_equal(M, np.broadcast_to(M[0], M.shape)):

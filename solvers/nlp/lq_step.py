@@ -138,9 +138,10 @@ class LQStepBackend:
                     x_ub=np.broadcast_to(xub, (N, nx)) if has_x else None,
                     C=np.zeros((N, nc, nx)) if nc else None, D=np.zeros((N, nc, nu)) if nc else None,
                     d=np.zeros((N, nc)) if nc else None, soft_x=soft if ocp.ns else False,
-                    rho=ocp.rho, rho_quad=ocp.rho_quad)
+                    cd_twins=self.rows.twins if nc else None, rho=ocp.rho, rho_quad=ocp.rho_quad)
         self.lq_qp = lq.compile("sparse", dense_blocks=True)
         self._slack_shape = (N, ocp.ns)
+        self.session.prepare(self.lq_qp)  # a build of the QP solver's structure is setup (acados)
 
     def _qp_setup(self, ocp: MultipleShootingOCP) -> None:
         self.setup(ocp)
@@ -258,6 +259,12 @@ class _Rows:
         hl = np.flatnonzero(np.isfinite(ocp.path.lo)) if ocp.nh else np.zeros(0, int)
         self.gu, self.gl, self.hu, self.hl = gu, gl, hu, hl
         self.nc = len(gu) + len(gl) + len(hu) + len(hl)
+        # each row's negated twin (the other side of one two-sided OCP row), -1 for none; both
+        # index lists are sorted, so the rows common to upper and lower line up
+        self.twins = np.full(self.nc, -1)
+        for o, upper, lower in ((0, gu, gl), (len(gu) + len(gl), hu, hl)):
+            up, lo = o + np.flatnonzero(np.isin(upper, lower)), o + len(upper) + np.flatnonzero(np.isin(lower, upper))
+            self.twins[up], self.twins[lo] = lo, up
         self.n_cd = N * self.nc
         D_u = np.concatenate([ocp.G[gu], -ocp.G[gl]]) if len(ocp.G) else np.zeros((0, nu))
         self._D_u = np.broadcast_to(D_u, (N,) + D_u.shape)

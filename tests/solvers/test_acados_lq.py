@@ -189,3 +189,66 @@ def test_stage_buffers_read_and_write_what_the_templates_per_stage_calls_do(monk
             h.solve()
             np.testing.assert_allclose(bufs.read(b"x")[:-1], ours, rtol=0, atol=1e-6)  # both to the QP tolerance
             assert np.abs(ours - before).max() > 1e-3  # the references moved the solution
+
+
+def test_declared_twins_pair_the_rows_of_a_zero_linearisation_as_its_values_do():
+    """``LQData.cd_twins`` gives _Rows.of the pairs without values: on the template of a
+    relinearised QP (all rows zero, where the values cannot tell the pairs) it yields the
+    pairs the hash finds on the real rows; undeclared, the zeros pair differently."""
+    from solvers.acados.lq_layout import _Rows
+
+    lq = constrained_lq(1)
+    N, nx, nu = lq.N, lq.nx, lq.nu
+    G = np.random.default_rng(3).standard_normal((N, 3, nx + nu))
+    CD = np.stack([G[:, 0], G[:, 1], -G[:, 0], G[:, 2], -G[:, 1]], axis=1)  # pairs (0, 2), (1, 4)
+    real = dataclasses.replace(lq, C=CD[:, :, :nx], D=CD[:, :, nx:], d=np.ones((N, 5)), soft_cd=False)
+    found = _Rows.of(real)
+    assert found.up.tolist() == [0, 1, 3] and found.lo.tolist() == [2, 4, -1]
+    zero = dataclasses.replace(real, C=np.zeros((N, 5, nx)), D=np.zeros((N, 5, nu)))
+    assert _Rows.of(zero).up.tolist() != found.up.tolist()  # the case declaring is for
+    twins = np.array([2, 4, 0, -1, 1])
+    for case in (zero, real):
+        declared = _Rows.of(dataclasses.replace(case, cd_twins=twins))
+        assert declared.up.tolist() == found.up.tolist() and declared.lo.tolist() == found.lo.tolist()
+
+
+def test_the_rti_step_qp_is_built_in_setup_and_the_steps_use_that_build():
+    """``rti/acados/hpipm`` builds its QP solver in setup from the zero LQ template (its
+    rotor rows declared as twins), so a step neither builds nor rebuilds, and the step
+    equals rti/clarabel's."""
+    from acados_cases import X0, planar_ocp, planar_problem
+    from solvers import open_session
+    from solvers.nlp.casadi_nlp import NLPWarmStart
+
+    ocp = planar_ocp()
+    prob = planar_problem(ocp)
+    Xr, Ur = prob.p[6:6 + 11 * 6].reshape(11, 6), prob.p[6 + 11 * 6:].reshape(10, 2)
+    start = NLPWarmStart(ocp.initial_guess(X0, Xr, Ur, "reference"))
+    with open_session("rti/acados/hpipm", "mid") as s, open_session("rti/clarabel", "mid") as ref:
+        s.setup(ocp, steps=True)
+        ref.setup(ocp, steps=True)
+        inner = s.backend.session._backend
+        built = inner.build
+        assert built is not None  # built in setup, before any step
+        a, b = s.rti_step(prob, start), ref.rti_step(prob, start)
+        assert inner.build is built  # the steps' row pairs are the template's: no second build
+    assert a.success("mid") and b.success("mid")
+    assert max(np.abs(b.z_box).max(), np.abs(b.y).max()) > 1e-2  # rows or bounds active
+    np.testing.assert_allclose(a.x, b.x, atol=1e-4)
+
+
+def test_a_declaration_the_rows_broke_is_an_error_with_its_reason():
+    """acados relies on the declared twins (the only consumer), so it checks them on every
+    solve whose rows changed: an update that broke a pair is refused, saying which."""
+    lq = constrained_lq(1)
+    N, nx, nu = lq.N, lq.nx, lq.nu
+    G = np.random.default_rng(4).standard_normal((N, 1, nx + nu))
+    CD = np.concatenate([G, -G], axis=1)
+    lq = dataclasses.replace(lq, C=CD[:, :, :nx], D=CD[:, :, nx:], d=np.ones((N, 2)), soft_cd=False,
+                             cd_twins=[1, 0])
+    qp = lq.compile("sparse", dense_blocks=True)
+    with session() as s:
+        assert s.solve(qp).success("mid")
+        qp.update_matrices(D=CD[:, :, nx:] * np.array([1.0, 2.0])[None, :, None])
+        res = s.solve(qp)
+    assert res.status is Status.ERROR and "cd_twins: row 1 is declared row 0 negated" in res.message

@@ -26,6 +26,7 @@ from solvers.lq import (
     solve_riccati,
     tracking_lq,
 )
+from solvers.lq.validation import check_twin_values
 
 CLARABEL_TIGHT = dict(tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10,
                       tol_ktratio=1e-8, max_iter=200)
@@ -635,6 +636,29 @@ def test_bad_input_names_the_argument(change, name):
     args.update(change)
     with pytest.raises(ValueError, match=rf"^{name}\b"):
         LQData(**args)
+
+
+def test_declared_twins_are_checked_at_construction_and_update():
+    """``cd_twins`` must pair rows both ways, of equal softness, as negations in C and D;
+    ``check_twin_values`` (what a backend relying on the pairs calls after
+    ``update_matrices``) tells which pair an update broke."""
+    rows = np.array([[1.0, 0, 0, 1, 0], [-1.0, 0, 0, -1, 0], [0, 1.0, 0, 0, 1]])  # [C | D]
+    args = dict(_base(np.random.default_rng(0)), C=rows[:, :3], D=rows[:, 3:], d=np.ones(3))
+    lq = LQData(**args, cd_twins=[1, 0, -1])
+    assert lq.cd_twins.tolist() == [1, 0, -1] and LQData(**args).cd_twins is None
+    for twins, why in (([1, 0], "shape"), ([1.0, 0.0, -1.0], "integer"), ([1, 0, 3], "-1"),
+                       ([1, 2, -1], "paired back"), ([0, -1, -1], "paired back"), ([2, -1, 0], "C rows")):
+        with pytest.raises(ValueError, match=f"^cd_twins.*{why}"):
+            LQData(**args, cd_twins=twins)
+    with pytest.raises(ValueError, match="^cd_twins.*soft_cd"):
+        LQData(**args, cd_twins=[1, 0, -1], soft_cd=np.array([True, False, False]))
+    qp = lq.compile("sparse", dense_blocks=True)
+    qp.update_matrices(C=2 * rows[:, :3], D=2 * rows[:, 3:])  # still negations
+    check_twin_values(qp.lq.cd_twins, qp.lq.C, qp.lq.D)
+    qp.update_matrices(D=rows[:, 3:] + [[0, 1], [0, 1], [0, 0]])
+    with pytest.raises(ValueError, match="^cd_twins: row 1 is declared row 0 negated.*D rows"):
+        check_twin_values(qp.lq.cd_twins, qp.lq.C, qp.lq.D)
+    assert not lq.same_layout(dataclasses.replace(lq, cd_twins=None))
 
 
 def test_bad_parameters_at_problem_time():
