@@ -46,6 +46,7 @@ import numpy as np
 
 from . import codegen
 from .accuracy import OCPAccuracy
+from .buffered import BufferedCall
 from .derivatives import OCPDerivatives
 from .stage import PathConstraint, StageModel, _ad_functions
 
@@ -377,6 +378,19 @@ class MultipleShootingOCP(OCPDerivatives, OCPAccuracy):
         Xs = X[1:, self.i_soft]
         return np.maximum(0.0, np.maximum(Xs - self.x_hi[self.i_soft], self.x_lo[self.i_soft] - Xs))
 
+    def _shift_rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """(dst, src): where :meth:`shift` moves each row multiplier, one gather for all
+        stages (a loop of 200 per-stage copies took 0.6 ms at N = 50). Stage k's rows take
+        stage k+1's, group by group where the sizes match; stage N-1's path rows take stage
+        N's where they match; x_0's row takes the old gap_0 multiplier (the costate of the
+        old x_1, the new x_0)."""
+        N, st = self.N, self.stages
+        pairs = [(getattr(st[k], g), getattr(st[k + 1], g)) for k in range(N - 1) for g in ("gap", "ug", "h", "xb")]
+        pairs += [(getattr(st[N - 1], g), getattr(st[N], g)) for g in ("ug", "h", "xb")]
+        pairs.append((st[0].x0, st[0].gap))
+        pairs = [(d, s) for d, s in pairs if len(d) and len(s) == len(d)]
+        return (np.concatenate([d for d, _ in pairs]).astype(int), np.concatenate([s for _, s in pairs]).astype(int))
+
     def shift(self, w: np.ndarray, lam_g: np.ndarray | None = None, lam_x: np.ndarray | None = None
               ) -> np.ndarray | tuple[np.ndarray, ...]:
         """A solution shifted one stage forward for the next solve: stage k takes stage k+1's
@@ -385,26 +399,18 @@ class MultipleShootingOCP(OCPDerivatives, OCPAccuracy):
         multipliers given."""
         N = self.N
         X, U, S = self.unpack(w)
-        Xs = np.vstack([X[1:], np.asarray(self.F(X[N], U[N - 1])).ravel()[None]])
+        if "shift" not in self._fns:
+            self._fns["shift"] = {"F": BufferedCall(self.F), "rows": self._shift_rows()}
+        shift = self._fns["shift"]
+        Xs = np.vstack([X[1:], shift["F"](X[N], U[N - 1])[0].reshape(1, -1)])
         Us = np.vstack([U[1:], U[-1:]])
         Ss = np.vstack([S[1:], S[-1:]]) if self.ns else None
         out = [self.pack(Xs, Us, Ss)]
-        st = self.stages
         if lam_g is not None:
             lam_g = np.asarray(lam_g, float).ravel()
             lg = lam_g.copy()  # rows without a successor keep their own multipliers
-            for k in range(N - 1):
-                for grp in ("gap", "ug", "h", "xb"):
-                    dst, src = getattr(st[k], grp), getattr(st[k + 1], grp)
-                    if len(dst) and len(src) == len(dst):
-                        lg[dst] = lam_g[src]
-            for grp in ("ug", "h", "xb"):  # stage N-1's path rows from stage N's where they match
-                dst, src = getattr(st[N - 1], grp), getattr(st[N], grp)
-                if len(dst) and len(src) == len(dst):
-                    lg[dst] = lam_g[src]
-            # x_0's row multiplier is the costate of x_0; the new x_0 is the old x_1, whose
-            # costate is the old gap_0 multiplier
-            lg[st[0].x0] = lam_g[st[0].gap]
+            dst, src = shift["rows"]
+            lg[dst] = lam_g[src]
             out.append(lg)
         if lam_x is not None:
             lam_x = np.asarray(lam_x, float).ravel()
