@@ -239,7 +239,7 @@ class LQStepBackend:
         if rows.nc:
             grad0 = grad0 + lin["C"][0].T @ Z[0]
         lam_g[ocp.stages[0].x0] = -grad0
-        return {"x": w, "lam_g": lam_g, "lam_x": lam_x, "f": ocp.cost(w, p)}
+        return {"x": w, "lam_g": lam_g, "lam_x": lam_x}  # no "f": its callers evaluate the cost
 
     def close(self) -> None:
         """Close the LQ backend's session and forget the OCP."""
