@@ -19,6 +19,7 @@ from problems.scenarios import ScenarioInstance
 # per-step ControlOutput.info entries (bench.sim keeps the numeric ones) -> row columns
 INFO_STATS = (("max_slack", "slack_max", np.max),  # largest soft-constraint slack of any plan (MPC)
               ("plan_violation", "plan_violation_max", np.max),  # planned states beyond the bounds
+              ("nlp_primal_residual", "nlp_violation_max", np.max),  # an RTI iterate's NLP violation
               ("n_active", "n_active_median", np.median),  # active constraints of the plan
               ("n_active", "n_active_max", np.max),
               ("fallback", "n_fallbacks", np.sum))  # steps that applied a fallback input

@@ -113,6 +113,7 @@ RUNS: tuple[Column, ...] = (
     _c("cost_error_max", F, "1 (relative)", "largest cost error against a high-accuracy reference solve"),
     _c("slack_max", F, "state units", "largest soft-constraint slack of any plan (MPC)"),
     _c("plan_violation_max", F, "state units", "largest bound violation of a planned state"),
+    _c("nlp_violation_max", F, "OCP row units", "largest NLP constraint violation of an RTI iterate (nmpc_rti; its QP certifies the step)"),
     _c("n_active_median", F, "", "median number of active constraints of the plan"),
     _c("n_active_max", I, "", "largest number of active constraints of the plan"),
     _c("n_fallbacks", I, "steps", "steps that applied a fallback input"),

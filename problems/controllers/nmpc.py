@@ -51,6 +51,7 @@ plan shifted again, and later solves keep iterating on it, as an RTI scheme does
 """
 from __future__ import annotations
 
+import functools
 import time
 from typing import Any
 
@@ -215,9 +216,9 @@ class NMPCController(Controller):
         res.extra["warm"] = was_warm
         if t_guess:
             res.extra["initial_plan_time"] = t_guess
-        return self._apply(k, res, Ur, t_start)
+        return self._apply(k, res, Ur, t_start, problem.p)
 
-    def _apply(self, k: int, res: QPResult, Ur: np.ndarray, t_start: float) -> ControlOutput:
+    def _apply(self, k: int, res: QPResult, Ur: np.ndarray, t_start: float, p: np.ndarray) -> ControlOutput:
         ocp = self.ocp
         accepted = self.accept(res)
         finite = res.found and all(v is not None and np.all(np.isfinite(v)) for v in (res.x, res.y, res.z_box))
@@ -235,7 +236,10 @@ class NMPCController(Controller):
         res.wall_time = time.perf_counter() - t_start
         info = {"fallback": fallback, "status": str(res.status), "warm": bool(res.extra.get("warm")),
                 "max_slack": res.extra.get("max_slack", 0.0)}
-        return ControlOutput(u=u, results=[res], info=info)
+        deferred = None
+        if self.rti and res.found:  # the NLP's constraint violation after the step: not timed
+            deferred = functools.partial(_nlp_violation, ocp, res.x, p)
+        return ControlOutput(u=u, results=[res], info=info, deferred=deferred)
 
     def _fallback(self, k: int, Ur: np.ndarray) -> tuple[np.ndarray, str]:
         if self._plan is not None:
@@ -266,3 +270,9 @@ class NMPCRTIController(NMPCController):
     def supported_backends(installed: list[str]) -> list[str]:
         """The sqpmethod backends: their QP solver takes the step."""
         return _nlp_backends(rti=True)
+
+
+def _nlp_violation(ocp: Any, w: np.ndarray, p: np.ndarray) -> dict[str, float]:
+    """An RTI step's deferred diagnostic: ``nlp_primal_residual``, the OCP's constraint
+    violation at the new iterate (its QP's residuals certify the step, not this)."""
+    return {"nlp_primal_residual": ocp.primal_residual(w, p)}

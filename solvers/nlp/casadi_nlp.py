@@ -12,8 +12,9 @@ the residuals computed by the OCP the same way for every backend (unscaled: max
 constraint violation, inf-norm of the Lagrangian's gradient, max complementarity), so
 ``result.success(settings)`` is the verdict. An RTI step's result is its QP's: the QP's
 own residuals (``primal/dual_residual``, ``duality_gap``) certify that the step is the
-exact Gauss-Newton step; the NLP's constraint violation after the step is in
-``extra["nlp_primal_residual"]``.
+exact Gauss-Newton step; the NLP's constraint violation after the step is
+``ocp.primal_residual(res.x, p)`` (the nmpc_rti controller records it per step as a
+deferred diagnostic, ``nlp_primal_residual``, outside its timed step).
 
 Accuracy profiles map to one NLP tolerance for every backend ("default" and "mid" 1e-6,
 "low" 1e-3, "high" 1e-9): IPOPT's tol, constr_viol_tol, dual_inf_tol, compl_inf_tol;
@@ -434,7 +435,6 @@ class NLPSession:
                 if rti:
                     pr, du, gap = stats["qp_residuals"]
                     obj = ocp.cost(w, problem.p)
-                    extra["nlp_primal_residual"] = ocp.primal_residual(w, problem.p)
                     extra["qp_objective"] = stats["qp_objective"]
                 else:
                     pr, du, gap, obj = ocp.kkt_residuals(w, problem.p, lam_g, lam_x)

@@ -241,7 +241,8 @@ def test_rti_converges_to_the_nmpc_solution(inst, qp):
         assert r.success() and r.dual_residual < 1e-6
         gaps.append(np.abs(r.x - ref.result.x).max())
     assert gaps[-1] < 1e-5 < 1e-4 < gaps[0] and np.all(np.diff(gaps[:3]) < 0)
-    assert out.result.extra["nlp_primal_residual"] < 1e-8
+    assert "nlp_primal_residual" not in out.info  # deferred: computed after the clock
+    assert out.details()["nlp_primal_residual"] < 1e-8
     np.testing.assert_allclose(out.u, ref.u, atol=1e-5)
 
 

@@ -78,7 +78,7 @@ def test_real_time_iterations_converge_to_ipopts_solution(model):
             res = s.rti_step(prob, warm)
             assert res.success("mid"), res.message
             warm = NLPWarmStart(res.x, res.y, res.z_box)
-        assert res.extra["nlp_primal_residual"] < 1e-8
+        assert ocp.primal_residual(res.x, prob.p) < 1e-8
         assert_matches(res, ref, ocp)
         refused = s.solve(prob)
     assert refused.status is Status.ERROR and "rti_step" in refused.message

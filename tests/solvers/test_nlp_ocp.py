@@ -159,7 +159,7 @@ def test_rti_steps_converge_and_are_verified_by_their_qp(reference, backend):
             assert res.status is Status.OPTIMAL and res.success(), res.message
         with pytest.raises(ValueError, match="linearisation point"):
             s.rti_step(problem, None)
-    assert res.extra["nlp_primal_residual"] < 1e-8
+    assert o.primal_residual(res.x, problem.p) < 1e-8
     np.testing.assert_allclose(o.unpack(res.x)[1], o.unpack(ref.x)[1], atol=1e-5)
     with solvers.open_session("casadi/ipopt") as s, pytest.raises(ValueError, match="sqpmethod"):
         s.rti_step(problem, NLPWarmStart(ref.x))
