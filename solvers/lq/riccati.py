@@ -353,14 +353,13 @@ def riccati_factor(lq: LQData) -> RiccatiFactor:
     N, nx, nu = lq.N, lq.nx, lq.nu
     A, B, Q, R = lq.A, lq.B, lq.Q, lq.R
     P = np.zeros((N + 1, nx, nx))
-    K = np.empty((N, nu, nx))
-    Kg = np.empty((N, nu, nx))
-    Kr = np.empty((N, nu, nu))
+    sols = np.empty((N, nu, 2 * nx + nu))  # -[K_k, Kg_k, Kr_k], negated after the loop
     P[N] = Q[N]
     rhs = np.zeros((nu, nx + nx + nu))
     rhs[:, 2 * nx:] = np.eye(nu)
+    Pk = np.empty((nx, nx))
     AB = np.concatenate([A, B], axis=2)  # [A_k B_k]: A'PA, A'PB, B'PB from two products
-    for k in range(N - 1, -1, -1):
+    for k in range(N - 1, -1, -1):  # what the next stage needs; the rest after the loop
         H = AB[k].T @ (P[k + 1] @ AB[k])  # [[A'PA, A'PB], [B'PA, B'PB]] (five products took 1.6x)
         Quu = R[k] + H[nx:, nx:]
         Qux = H[nx:, :nx]
@@ -371,11 +370,13 @@ def riccati_factor(lq: LQData) -> RiccatiFactor:
             raise ValueError(f"lq: R_k + B_k'P_(k+1) B_k is not positive definite at stage k={k}")
         rhs[:, :nx] = Qux
         rhs[:, nx:2 * nx] = B[k].T
-        sol, info = dpotrs(L, rhs, lower=1)
-        K[k], Kg[k], Kr[k] = -sol[:, :nx], -sol[:, nx:2 * nx], -sol[:, 2 * nx:]
-        Kr[k] = 0.5 * (Kr[k] + Kr[k].T)
+        sols[k], info = dpotrs(L, rhs, lower=1)
         if k:  # P_k = Q_k + A_k'P_{k+1}A_k + Qux'K_k, re-symmetrised (see solve_riccati)
-            Pk = Q[k] + H[:nx, :nx] + Qux.T @ K[k]
-            P[k] = 0.5 * (Pk + Pk.T)
+            np.add(Q[k], H[:nx, :nx], out=Pk)
+            Pk -= Qux.T @ sols[k, :, :nx]  # + Qux'K_k, K_k = -sol: the same bits
+            np.add(Pk, Pk.T, out=P[k])
+            P[k] *= 0.5
+    K, Kg, Kr = -sols[:, :, :nx], -sols[:, :, nx:2 * nx], -sols[:, :, 2 * nx:]
+    Kr = 0.5 * (Kr + np.swapaxes(Kr, 1, 2))
     Acl = A + np.matmul(B, K)
     return RiccatiFactor(A=A, B=B, Q=Q, R=R, P=P, K=K, Acl=Acl, Kg=Kg, Kr=Kr)
