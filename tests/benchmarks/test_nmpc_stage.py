@@ -4,7 +4,9 @@ discrete map's Jacobian over the 50 stages (divide by 50 for per stage) for each
 formulation (CasADi's AD of RK4(solve(M, r)), the pre-move model; the variational RK4 with
 the LDL mass-matrix solve, the suite's model) in the virtual machine and compiled; group
 ``nmpc-rti/two``: one RTI step (linearisation + QP) per backend that takes them
-(casadi/sqpmethod+<qp>, acados/sqp_rti). The first run of the
+(casadi/sqpmethod+<qp>, acados/sqp_rti); group ``nmpc-step-parts/two``: the suite's own
+work in an RTI or SQP step beside the solver's (the Riccati factorisation of one
+linearisation, the warm start's shift of an iterate and its multipliers). The first run of the
 compiled cases builds the stage library (tens of seconds; cached on disk after)."""
 from __future__ import annotations
 
@@ -85,3 +87,28 @@ def test_rti_step(benchmark, spiral, backend):
     slow = time.perf_counter() - t0 > SLOW_STEP
     benchmark.extra_info["rounds_reduced"] = slow
     benchmark.pedantic(ctl.session.rti_step, args=(problem, warm), rounds=3 if slow else 10, iterations=1)
+
+
+@pytest.mark.parametrize("part", ["riccati_factor", "shift"])
+def test_step_part(benchmark, spiral, part):
+    """One of the step's own parts at the two-quad sizes (nx = 26, nu = 8, N = 50): what a
+    change to the suite's modelling layer moves, apart from any solver."""
+    from problems.nmpc_problem import nmpc_ocp
+    from solvers.lq import LQData
+    from solvers.lq.riccati import riccati_factor
+
+    benchmark.group = "nmpc-step-parts/two"
+    if part == "riccati_factor":  # the Jacobians of the stage map at points about the trim
+        ocp = nmpc_ocp(spiral, N)
+        X, U = _points(spiral)
+        J = np.asarray(ocp._library("jac")["F_jac"].map(N)(X, U)[1]).reshape(ocp.nx, N, ocp.nx + ocp.nu)
+        J = J.transpose(1, 0, 2)
+        lq = LQData(A=J[:, :, :ocp.nx], B=J[:, :, ocp.nx:], Q=ocp.Q, R=ocp.R, QN=ocp.Qf, x0=spiral.x0)
+        benchmark.pedantic(riccati_factor, args=(lq,), rounds=50, iterations=1, warmup_rounds=2)
+    else:
+        ocp = nmpc_ocp(spiral, N)
+        Xr, Ur = spiral.ref_window(0, N + 1)
+        w = ocp.initial_guess(spiral.x0, Xr, Ur[:N], "reference")
+        rng = np.random.default_rng(0)
+        lam_g, lam_x = rng.standard_normal(ocp.n_g), rng.standard_normal(ocp.n_w)
+        benchmark.pedantic(ocp.shift, args=(w, lam_g, lam_x), rounds=200, iterations=1, warmup_rounds=2)
