@@ -380,10 +380,11 @@ class MultipleShootingOCP(OCPDerivatives, OCPAccuracy):
 
     def _shift_rows(self) -> tuple[np.ndarray, np.ndarray]:
         """(dst, src): where :meth:`shift` moves each row multiplier, one gather for all
-        stages (a loop of 200 per-stage copies took 0.6 ms at N = 50). Stage k's rows take
-        stage k+1's, group by group where the sizes match; stage N-1's path rows take stage
-        N's where they match; x_0's row takes the old gap_0 multiplier (the costate of the
-        old x_1, the new x_0)."""
+        stages. Stage k's rows take stage k+1's, group by group where the sizes match;
+        stage N-1's path rows take stage N's where they match; x_0's row takes the old gap_0
+        multiplier (the costate of the old x_1, the new x_0). A loop of 200 per-stage copies
+        made the shift 0.11-0.22 ms at N = 50; with the gather it takes 31-33 us (benchmark
+        group nmpc-step-parts/two)."""
         N, st = self.N, self.stages
         pairs = [(getattr(st[k], g), getattr(st[k + 1], g)) for k in range(N - 1) for g in ("gap", "ug", "h", "xb")]
         pairs += [(getattr(st[N - 1], g), getattr(st[N], g)) for g in ("ug", "h", "xb")]
