@@ -233,7 +233,8 @@ def test_the_rti_step_qp_is_built_in_setup_and_the_steps_use_that_build():
         a, b = s.rti_step(prob, start), ref.rti_step(prob, start)
         assert inner.build is built  # the steps' row pairs are the template's: no second build
     assert a.success("mid") and b.success("mid")
-    assert max(np.abs(b.z_box).max(), np.abs(b.y).max()) > 1e-2  # rows or bounds active
+    ug = np.concatenate([st.ug for st in ocp.stages[:ocp.N]])  # the rotor rows, paired in acados
+    assert np.abs(b.y[ug]).max() > 1e-2 and b.extra["max_slack"] > 1e-2  # rows active, a soft bound violated
     np.testing.assert_allclose(a.x, b.x, atol=1e-4)
 
 
