@@ -72,9 +72,7 @@ class OCPAccuracy:
             fn = ca.Function("g", [self.w_sym, self.p_sym], [self.g_expr()])
             self._fns["g"] = {"f": fn, "call": BufferedCall(fn)}
         g = self._fns["g"]["call"](w, p)[0].ravel()
-        w = np.asarray(w, float).ravel()
-        return float(max(np.max(np.maximum(self.lbg - g, g - self.ubg), initial=0.0),
-                         np.max(np.maximum(self.lbx - w, w - self.ubx), initial=0.0), 0.0))
+        return _max_violation(np.asarray(w, float).ravel(), g, self.lbg, self.ubg, self.lbx, self.ubx)
 
     def cost(self, w: np.ndarray, p: np.ndarray) -> float:
         """The objective at (w, p)."""
@@ -103,14 +101,21 @@ class OCPAccuracy:
         _, _, S = self.unpack(w)
         return float(np.max(S, initial=0.0)) if S.size else 0.0
 
+
+def _max_violation(w: np.ndarray, g: np.ndarray, lbg: np.ndarray, ubg: np.ndarray, lbx: np.ndarray,
+                   ubx: np.ndarray) -> float:
+    """The largest violation of the rows (values ``g``) and bounds at ``w`` (0 if none)."""
+    return float(max(np.max(np.maximum(lbg - g, g - ubg), initial=0.0),
+                     np.max(np.maximum(lbx - w, w - ubx), initial=0.0), 0.0))
+
+
 def kkt_measures(w: np.ndarray, g: np.ndarray, grad_lag: np.ndarray, lam_g: np.ndarray, lam_x: np.ndarray,
                  lbg: np.ndarray, ubg: np.ndarray, lbx: np.ndarray, ubx: np.ndarray) -> tuple[float, float, float]:
     """(primal residual, dual residual, complementarity) of ``min f s.t. lbg <= g <= ubg,
     lbx <= w <= ubx`` at a point, from the constraint values and the Lagrangian's gradient
     (CasADi's sign convention: lam > 0 pushes on the upper bound); the QP step of the RTI
     scheme is measured by the same function."""
-    viol = max(np.max(np.maximum(lbg - g, g - ubg), initial=0.0),
-               np.max(np.maximum(lbx - w, w - ubx), initial=0.0), 0.0)
+    viol = _max_violation(w, g, lbg, ubg, lbx, ubx)
     lam = np.concatenate([lam_g, lam_x])
     v = np.concatenate([g, w])
     lo, hi = np.concatenate([lbg, lbx]), np.concatenate([ubg, ubx])
@@ -120,4 +125,4 @@ def kkt_measures(w: np.ndarray, g: np.ndarray, grad_lag: np.ndarray, lam_g: np.n
     d_lo = np.where(np.isfinite(lo), v - lo, 0.0)
     comp = np.where(lam > 0, lam * d_hi, -lam * d_lo)
     comp[lo == hi] = 0.0
-    return float(viol), dual, float(np.max(np.abs(comp), initial=0.0))
+    return viol, dual, float(np.max(np.abs(comp), initial=0.0))
