@@ -41,7 +41,7 @@ import scipy.sparse as sp
 
 from ..types import Profile, Status
 from . import Backend, RawSolution, WarmStart, _lq_module, classify
-from .casadi_backend import _dm
+from .casadi_backend import _sparsity
 
 # LQData fields whose values (not only shapes) the compiled form holds; the rest are the
 # parameters x0, q, r, c that change every solve.
@@ -57,6 +57,17 @@ class OcpForm:
     for each structured constraint row, its sparse-form row in [dynamics; G]; ``n_eq``
     the number of dynamics rows; ``E`` (rows of G x dynamics rows) the substitution;
     ``H``, ``A`` the structured matrices (scipy CSC) and ``dims`` the plugin's structure.
+
+    The patterns of H and A are fixed when the form is made: every entry the compiled QP
+    stores (its blocks whole, zeros included), not the entries that happen to be nonzero.
+    The conic function is built on these patterns, and CasADi silently drops an input's
+    entries outside them, so a pattern taken from values (a linearisation with exact zeros
+    at its first point) lost the entries later linearisations fill (measured: t5.1-eight's
+    SQP QP, N = 10, 630 of 6,679 entries of A dropped, the dynamics violated by 6e-5 and
+    ``sqp/hpipm`` stalled at its iteration limit on every step). ``refresh`` writes the
+    current values into the fixed patterns: H gathers P's values (``_h_src``), A is one
+    sparse product ``_a_map @ [A.data; G.data]`` (the substitution G - E A is linear in
+    them).
     """
 
     qp: Any
@@ -67,6 +78,8 @@ class OcpForm:
     H: sp.csc_matrix
     A: sp.csc_matrix
     dims: dict
+    _h_src: np.ndarray
+    _a_map: sp.csr_matrix
 
     @classmethod
     def of(cls, qp: Any) -> "OcpForm":
@@ -100,34 +113,28 @@ class OcpForm:
             Gs = sp.csr_matrix(G).multiply(g_state[:, None]).tocsc()
             E = sp.csr_matrix(Gs[:, qp.x_index.ravel()])
             E.eliminate_zeros()
-        rows, ngs = [], []
+        rows, ngs, row_stage, row_dyn = [], [], [], []
         for k in range(N):
-            rows.append(np.arange(k * nx, (k + 1) * nx))
             lin = np.flatnonzero(g_stage == k) if n_g else np.zeros(0, dtype=np.int64)
-            rows.append(n_eq + lin)
+            rows += [np.arange(k * nx, (k + 1) * nx), n_eq + lin]
             ngs.append(lin.size)
+            row_stage.append(np.full(nx + lin.size, k))
+            row_dyn.append(np.arange(nx + lin.size) < nx)
         ngs.append(0)
         rows = np.concatenate(rows).astype(np.int64)
-        form = cls(qp, perm, rows, n_eq, E, None, None,  # type: ignore[arg-type]
-                   {"N": N, "nx": nxs, "nu": nus, "ng": ngs})
+        dims = {"N": N, "nx": nxs, "nu": nus, "ng": ngs}
+        h_src, H = _permuted_pattern(qp.P, perm)
+        a_map, A = _constraint_map(qp, E, perm, rows, np.concatenate(row_stage),
+                                             np.concatenate(row_dyn), dims)
+        form = cls(qp, perm, rows, n_eq, E, H, A, dims, h_src, a_map)
         form.refresh()
         return form
 
     def refresh(self) -> None:
-        """(Re)build H and A from the compiled QP's current matrix values."""
+        """Write the compiled QP's current matrix values into H and A (fixed patterns)."""
         qp = self.qp
-        p = self.perm
-        self.H = sp.csc_matrix(qp.P)[p][:, p].tocsc()
-        blocks = [-qp.A]  # gap rows: A_k x_k + B_k u_k - x_{k+1} = -c_k
-        if qp.G is not None:
-            G = sp.csr_matrix(qp.G)
-            if self.E is not None:
-                G = G - self.E @ sp.csr_matrix(qp.A)
-            blocks.append(G)
-        M = sp.vstack(blocks, format="csr")[self.rows][:, p].tocsc()
-        M.eliminate_zeros()  # the substituted x_{k+1} entries cancel exactly
-        M.sort_indices()
-        self.A = M
+        self.H.data[:] = qp.P.data[self._h_src]
+        self.A.data[:] = self._a_map @ _values(qp)
 
     def vectors(self, prob: Any) -> dict[str, np.ndarray]:
         """g, lbx, ubx, lba, uba of the conic call for the sparse QP ``prob``."""
@@ -162,6 +169,81 @@ class OcpForm:
             z_box = np.empty(n)
             z_box[self.perm] = lam_x
         return x, y, z, z_box
+
+
+def _values(qp: Any) -> np.ndarray:
+    """[A.data; G.data] of a compiled sparse QP: what its structured constraint matrix is
+    linear in."""
+    return qp.A.data if qp.G is None else np.concatenate([qp.A.data, qp.G.data])
+
+
+def _permuted_pattern(P: Any, perm: np.ndarray) -> tuple[np.ndarray, sp.csc_matrix]:
+    """(index into P.data of each entry, the CSC matrix) of P[perm][:, perm] on P's whole
+    stored pattern."""
+    c = P.tocoo()
+    inv = np.empty(perm.size, dtype=np.int64)
+    inv[perm] = np.arange(perm.size)
+    r, k = inv[c.row], inv[c.col]
+    order = np.lexsort((r, k))
+    n = perm.size
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(k, minlength=n))])
+    return order, sp.csc_matrix((np.zeros(order.size), r[order], indptr), shape=(n, n))
+
+
+def _constraint_map(qp: Any, E: sp.csr_matrix | None, perm: np.ndarray, rows: np.ndarray,
+                    row_stage: np.ndarray, row_dyn: np.ndarray, dims: dict
+                    ) -> tuple[sp.csr_matrix, sp.csc_matrix]:
+    """The structured constraint matrix [-A; G - E A][rows][:, perm] as a linear map of
+    s = [A.data; G.data] on the stored patterns: (map to its entries, the CSC matrix, its
+    values zero). The entries outside a stage's block are those the substitution cancels
+    (a soft state row's x_{k+1} coefficient against the dynamics' identity, both fixed by
+    the compiled form): left out of the pattern, and checked to be zero here."""
+    a = qp.A.tocoo()
+    n_a = a.nnz
+    parts = [(a.row, a.col, np.arange(n_a), -np.ones(n_a))]
+    if qp.G is not None:
+        g = qp.G.tocoo()
+        parts.append((qp.n_eq + g.row, g.col, n_a + np.arange(g.nnz), np.ones(g.nnz)))
+        if E is not None:  # - E A: row r of E picks dynamics row d, times each entry of row d
+            e = E.tocoo()
+            by_row = np.argsort(a.row, kind="stable")
+            count = np.bincount(a.row, minlength=qp.n_eq)
+            start = np.concatenate([[0], np.cumsum(count)])
+            cnt = count[e.col]
+            which = np.repeat(np.arange(e.nnz), cnt)
+            offset = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+            src = by_row[start[e.col][which] + offset]
+            parts.append((qp.n_eq + e.row[which], a.col[src], src, -e.data[which]))
+    row, col, src, coef = (np.concatenate(v) for v in zip(*parts))
+    inv_row = np.full(qp.n_eq + qp.n_ineq, -1)
+    inv_row[rows] = np.arange(rows.size)
+    inv_col = np.empty(perm.size, dtype=np.int64)
+    inv_col[perm] = np.arange(perm.size)
+    r, c = inv_row[row], inv_col[col]
+    keep = r >= 0
+    r, c, src, coef = r[keep], c[keep], src[keep], coef[keep]
+    # stage k's columns: x_k, u_k (its block); a dynamics row also reaches x_{k+1}
+    width = np.add(dims["nx"], dims["nu"])
+    first = np.concatenate([[0], np.cumsum(width)])
+    k = row_stage[r]
+    last = np.where(row_dyn[r], first[k + 1] + np.asarray(dims["nx"])[k + 1], first[k + 1])
+    inside = (c >= first[k]) & (c < last)
+    s_len = n_a + (0 if qp.G is None else qp.G.nnz)
+    n_rows, n = rows.size, perm.size
+
+    def mapping(sel: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix]:
+        key = c[sel] * n_rows + r[sel]
+        pos, slot = np.unique(key, return_inverse=True)
+        return pos, sp.csr_matrix((coef[sel], (slot, src[sel])), shape=(pos.size, s_len))
+
+    pos, a_map = mapping(inside)
+    left = mapping(~inside)[1] @ _values(qp)
+    if np.any(left != 0.0):
+        raise ValueError(f"internal: the substitution of the soft state rows left {np.abs(left).max():.3g} "
+                         "outside a stage's block")
+    pc, pr = pos // n_rows, pos % n_rows
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(pc, minlength=n))])
+    return a_map, sp.csc_matrix((np.zeros(pos.size), pr, indptr), shape=(n_rows, n))
 
 
 def hpipm_options(p: Profile) -> dict:
@@ -213,6 +295,7 @@ class HpipmOcpBackend(Backend):
         self._form: OcpForm | None = None
         self._fn: ca.Function | None = None
         self._dm: tuple[ca.DM, ca.DM] | None = None
+        self._patterns: tuple[ca.Sparsity, ca.Sparsity] | None = None
 
     def _prepare(self, lq: Any) -> str:
         """Make the structured form and conic function current for ``lq``; returns the path
@@ -233,8 +316,8 @@ class HpipmOcpBackend(Backend):
         qp = _lq_module().ParametricQP(lq, "sparse", dense_blocks=True)
         form = OcpForm.of(qp)
         opts = {"error_on_fail": False, "hpipm": hpipm_options(self.profile), **form.dims}
-        self._fn = ca.conic("qp", "hpipm", {"h": _dm(form.H).sparsity(), "a": _dm(form.A).sparsity()},
-                            opts)
+        self._patterns = (_sparsity(form.H), _sparsity(form.A))  # fixed: OcpForm
+        self._fn = ca.conic("qp", "hpipm", {"h": self._patterns[0], "a": self._patterns[1]}, opts)
         self._form, self._lq = form, lq
         return "setup"
 
@@ -253,7 +336,7 @@ class HpipmOcpBackend(Backend):
         form = self._form
         prob = form.qp.problem(x0=problem.x0, q=problem.q, r=problem.r, c=problem.c)
         if self._dm is None:
-            self._dm = (_dm(form.H), _dm(form.A))
+            self._dm = (ca.DM(self._patterns[0], form.H.data), ca.DM(self._patterns[1], form.A.data))
         args = form.vectors(prob)
         setup_time = time.perf_counter() - t0
         t1 = time.perf_counter()

@@ -96,6 +96,26 @@ def test_structured_hpipm_equals_clarabel_on_a_generic_lq(seed):
         assert_same(res, ref if p is lq else reference(p), atol=1e-4)
 
 
+def test_new_values_where_the_first_problem_had_exact_zeros_are_solved_not_dropped():
+    """A relinearised problem fills stage-matrix entries that were exactly zero at the first
+    linearisation (an SQP's or RTI's second step). The conic function's patterns are fixed
+    at setup; they must hold every stored entry, or the update path solves another QP."""
+    lq = constrained_lq(2)
+    soft_x = np.zeros(lq.nx, bool)
+    soft_x[0] = True  # a softened state row: the substitution path of the form
+    lq = dataclasses.replace(lq, soft_x=soft_x)
+    A0, B0, C0 = lq.A.copy(), lq.B.copy(), np.broadcast_to(lq.C, (lq.N, 3, lq.nx)).copy()
+    A0[:, 1:, 0] = 0.0
+    B0[:, :, 1] = 0.0
+    C0[:, :, 2] = 0.0
+    first = dataclasses.replace(lq, A=A0, B=B0, C=C0)
+    with session(HpipmOcpBackend, "hpipm", "mid") as s:
+        results = [s.solve(p) for p in (first, lq)]
+    assert [r.extra["update"] for r in results] == ["setup", "values"]
+    for p, res in zip((first, lq), results):
+        assert_same(res, reference(p), atol=1e-4)
+
+
 def test_structure_matches_the_variable_and_row_counts(lmpc_lq):
     _, lq = lmpc_lq
     dims = structure(lq)
