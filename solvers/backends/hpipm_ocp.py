@@ -136,6 +136,11 @@ class OcpForm:
         self.H.data[:] = qp.P.data[self._h_src]
         self.A.data[:] = self._a_map @ _values(qp)
 
+    def pairs(self) -> int:
+        """The complementarity pairs of the sparse QP: its rows and its finite bounds."""
+        qp = self.qp
+        return qp.n_ineq + sum(int(np.isfinite(b).sum()) for b in (qp._lb, qp._ub) if b is not None)
+
     def vectors(self, prob: Any) -> dict[str, np.ndarray]:
         """g, lbx, ubx, lba, uba of the conic call for the sparse QP ``prob``."""
         p, n = self.perm, prob.q.shape[0]
@@ -246,7 +251,7 @@ def _constraint_map(qp: Any, E: sp.csr_matrix | None, perm: np.ndarray, rows: np
     return a_map, sp.csc_matrix((np.zeros(pos.size), pr, indptr), shape=(n_rows, n))
 
 
-def hpipm_options(p: Profile) -> dict:
+def hpipm_options(p: Profile, pairs: int = 0) -> dict:
     """HPIPM's options at profile ``p``: "speed" mode, its residual tolerances a decade
     (stationarity, equality, inequality) and two decades (complementarity) below the
     profile's tolerance, the floors of its slacks and multipliers (t_min, lam_min) at
@@ -260,10 +265,16 @@ def hpipm_options(p: Profile) -> dict:
     rows keep t * lam >= 1e-8: any res_m_max below that ran to the iteration limit (100)
     while the gap was already 1e-13 (the "high accuracy" failure ``casadi_backend`` notes).
     With the floors at 1e-30 the mid profile converges in 15-21 iterations.
+
+    ``pairs``: the complementarity pairs the session's gap sums (finite bounds and rows).
+    Each pair then gets at most tol / (10 pairs), as ``acados/hpipm`` does: at tol / 100
+    alone the RTI QPs of t5.2-eight's far start (N = 50, 2,700 pairs) had gaps of
+    3e-3 and 8e-3, over the profile's 1e-3, on steps 1 and 3 of the first five.
     """
     tol = p.tol if p.eps_abs is None else p.eps_abs
+    comp = min(tol / 100, tol / (10 * pairs)) if pairs else tol / 100
     return {"mode": "speed", "iter_max": p.max_iter or 100, "res_g_max": tol / 10,
-            "res_b_max": tol / 10, "res_d_max": tol / 10, "res_m_max": tol / 100,
+            "res_b_max": tol / 10, "res_d_max": tol / 10, "res_m_max": comp,
             "lam_min": 1e-30, "t_min": 1e-30}
 
 
@@ -315,7 +326,7 @@ class HpipmOcpBackend(Backend):
         self._lq = self._form = self._fn = self._dm = None
         qp = _lq_module().ParametricQP(lq, "sparse", dense_blocks=True)
         form = OcpForm.of(qp)
-        opts = {"error_on_fail": False, "hpipm": hpipm_options(self.profile), **form.dims}
+        opts = {"error_on_fail": False, "hpipm": hpipm_options(self.profile, form.pairs()), **form.dims}
         self._patterns = (_sparsity(form.H), _sparsity(form.A))  # fixed: OcpForm
         self._fn = ca.conic("qp", "hpipm", {"h": self._patterns[0], "a": self._patterns[1]}, opts)
         self._form, self._lq = form, lq

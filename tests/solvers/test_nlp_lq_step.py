@@ -88,6 +88,26 @@ def test_the_mapped_multipliers_make_the_step_stationary(backend):
     np.testing.assert_allclose(res.z_box[slack], -ocp.rho, rtol=1e-4)
 
 
+@functools.cache
+def _far_start_ocp(n):
+    return nmpc_ocp(get_scenario("t5.2-spiral").build(), n, tension_floor=0.1, compiled="none")
+
+
+@pytest.mark.parametrize("backend", STEP_BACKENDS)
+def test_the_far_start_step_at_the_thesis_horizon_passes_the_default_profile(backend):
+    """N = 50: 2,700 complementarity pairs, which the session's duality gap sums. A
+    solver that bounds each pair at the profile's tolerance / 100 alone (rti/hpipm before
+    its tolerance scaled with the pairs) left a gap over the default 1e-3 here."""
+    inst = get_scenario("t5.2-spiral").build()
+    ocp = _far_start_ocp(50)
+    Xr, Ur = inst.ref_window(0, 51)
+    problem = ocp.problem(inst.x0, Xr, Ur[:50])
+    with solvers.open_session(backend) as s:
+        s.setup(ocp, steps=True)
+        res = s.rti_step(problem, NLPWarmStart(ocp.initial_guess(inst.x0, Xr, Ur[:50], "reference")))
+    assert res.status is Status.OPTIMAL and res.success(), (res.message, res.duality_gap)
+
+
 def test_nmpc_rti_through_the_lq_step_applies_casadis_inputs():
     """Five closed-loop steps of nmpc_rti: rti/riccati+piqp and casadi/sqpmethod+piqp take the
     same steps from the same shifted iterates (same inputs to the QP solvers' tolerance)."""
