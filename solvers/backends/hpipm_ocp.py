@@ -252,10 +252,12 @@ def _constraint_map(qp: Any, E: sp.csr_matrix | None, perm: np.ndarray, rows: np
 
 
 def hpipm_options(p: Profile, pairs: int = 0) -> dict:
-    """HPIPM's options at profile ``p``: "speed" mode, its residual tolerances a decade
+    """HPIPM's options at profile ``p``: "robust" mode, its residual tolerances a decade
     (stationarity, equality, inequality) and two decades (complementarity) below the
-    profile's tolerance, the floors of its slacks and multipliers (t_min, lam_min) at
-    1e-30; the "default" profile is judged at 1e-3 and gets the options of "low".
+    tolerance asked for (``eps_abs``, else ``tol``), stationarity and complementarity
+    also low enough for the duality gap the session judges at ``tol`` (below), the floors
+    of its slacks and multipliers (t_min, lam_min) at 1e-30; the "default" profile is
+    judged at 1e-3 and gets the options of "low".
 
     Why (measured on the LMPC QPs of t5.1-spiral and t5.2-eight from their starts, N = 10
     and 50): HPIPM tests each residual entry, the suite (qpsolvers) sums the
@@ -268,12 +270,31 @@ def hpipm_options(p: Profile, pairs: int = 0) -> dict:
 
     ``pairs``: the complementarity pairs the session's gap sums (finite bounds and rows).
     Each pair then gets at most tol / (10 pairs), as ``acados/hpipm`` does: at tol / 100
-    alone the RTI QPs of t5.2-eight's far start (N = 50, 2,700 pairs) had gaps of
-    3e-3 and 8e-3, over the profile's 1e-3, on steps 1 and 3 of the first five.
+    alone the RTI QPs of t5.2-eight's far start (N = 50, 2,700 pairs) had gaps of 3e-3
+    and 8e-3, over the profile's 1e-3, on steps 1 and 3 of the first five. The judged
+    tolerance, not the one asked for: the SQP's step QPs, asked for 1e-7 and judged at
+    1e-3, keep 1e-9 per pair (at 1e-7 / (10 pairs) HPIPM stopped at its minimum step
+    length on most t5.2-spiral far-start steps, and ``sqp/hpipm``'s loop diverged at step
+    132).
+
+    Stationarity: the gap (qpsolvers' primal minus dual objective) also holds x'r, r the
+    stationarity residual, summed over every variable: at most tol / 100. At tol / 10 the
+    Table 5.2 RTI loops (N = 50, 1500 steps) had 8 (spiral) and 1 (eight) steps with
+    gaps of 1.1e-3..2.9e-3 at dual residuals of 5e-5..1.7e-4; at tol / 100, none (median
+    step 59.8 / 61.0 ms against 57.6 / 60.4 ms, the same sitting).
+
+    Mode: "robust" takes fewer iterations than "speed" at the same cost per iteration
+    (two quads, N = 50, median / mean iterations, speed then robust: LMPC t5.1-eight 11 /
+    11.8 and 9 / 9.2, LMPC t5.2-spiral 19 / 18.6 and 17 / 15.2 with one "minimum step
+    length" failure in 200 steps for speed, none for robust, the RTI QPs of t5.2-spiral
+    32 / 32.2 and 24 / 23.4). The SQP's tight step QPs need it: in "speed" HPIPM stopped
+    at its minimum step length on every far-start step of t5.2-spiral (``sqp/hpipm``
+    took 42-50 SQP iterations there in "robust", as ``sqp/clarabel`` does).
     """
-    tol = p.tol if p.eps_abs is None else p.eps_abs
-    comp = min(tol / 100, tol / (10 * pairs)) if pairs else tol / 100
-    return {"mode": "speed", "iter_max": p.max_iter or 100, "res_g_max": tol / 10,
+    tol = p.tol if p.eps_abs is None else p.eps_abs  # asked for
+    judged = p.tol  # the session's verdict: the gap sums x'r and the pairs
+    comp = min(tol / 100, judged / (10 * pairs)) if pairs else tol / 100
+    return {"mode": "robust", "iter_max": p.max_iter or 100, "res_g_max": min(tol / 10, judged / 100),
             "res_b_max": tol / 10, "res_d_max": tol / 10, "res_m_max": comp,
             "lam_min": 1e-30, "t_min": 1e-30}
 
