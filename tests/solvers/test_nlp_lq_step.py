@@ -182,3 +182,24 @@ def test_sqp_options_and_names_are_checked():
     from problems.controllers.nmpc import _nlp_backends
 
     assert "sqp/riccati+piqp" in _nlp_backends(rti=False) and "sqp/riccati+piqp" not in _nlp_backends(rti=True)
+
+
+def test_sqp_through_hpipm_converges_from_a_start_at_rest():
+    """t5.1-eight from its start (at rest on its reference): the first linearisation has
+    exact zeros that later iterates fill. ``sqp/hpipm`` converges there to the point of
+    ``sqp/clarabel``, the same method through another QP solver (before the structured
+    form's patterns were fixed, HPIPM dropped the new entries and the SQP stalled at a
+    primal residual of 6e-5 until its iteration limit)."""
+    inst = get_scenario("t5.1-eight").build()
+    ocp = nmpc_ocp(inst, N, compiled="none")
+    Xr, Ur = inst.ref_window(0, N + 1)
+    problem = ocp.problem(inst.x0, Xr, Ur[:N])
+    w0 = ocp.initial_guess(inst.x0, Xr, Ur[:N], "reference")
+    out = {}
+    for backend in ("sqp/hpipm", "sqp/clarabel"):
+        with solvers.open_session(backend) as s:
+            out[backend] = s.solve(problem, NLPWarmStart(w0))
+    for backend, res in out.items():
+        assert res.status is Status.OPTIMAL and res.success(), (backend, res.message)
+    assert out["sqp/hpipm"].iterations > 1  # the second linearisation was solved
+    np.testing.assert_allclose(ocp.unpack(out["sqp/hpipm"].x)[1], ocp.unpack(out["sqp/clarabel"].x)[1], atol=1e-4)
