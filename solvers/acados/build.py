@@ -347,6 +347,14 @@ class Handle:
         self._get(self._cfg, self._solver_ptr, field.encode(), self._dbl.ctypes.data)
         return float(self._dbl[0])
 
+    def solve_time(self, measured: float) -> float:
+        """acados' own time of the last solve ("time_tot"), or ``measured`` if it has none.
+        The suite's wall time around the call also holds the silencing of acados' stdout
+        (:func:`_quiet_stdout`) and the ctypes call: measured 76 us a solve on the LMPC QP
+        (two quads, N = 50), the suite's cost, not the solver's."""
+        t = self.stat_float("time_tot")
+        return t if 0.0 < t <= measured else measured
+
     def statistics(self) -> np.ndarray:
         """acados' statistics table of the last solve, (stat_n + 1, min(stat_m, sqp_iter + 1)),
         as ``AcadosOcpSolver.get_stats("statistics")`` returns it, without its per-call

@@ -235,7 +235,7 @@ class AcadosLQBackend(Backend):
         setup_time = time.perf_counter() - t0
         t1 = time.perf_counter()
         code = self._h.solve()
-        solve_time = time.perf_counter() - t1
+        solve_time = self._h.solve_time(time.perf_counter() - t1)
         stat = self._h.statistics()
         qp_status, qp_iter = int(stat[1, -1]), int(stat[2, -1])
         text, status = _QP_STATUS.get(qp_status, (f"HPIPM status {qp_status}", Status.ERROR))

@@ -314,7 +314,7 @@ class AcadosNLPBackend:
         qp_iters = table[qrow + 1, 1:] if self.kind == "sqp" else table[qrow + 1, :]
         stats = {"return_status": name, "status": status, "success": status is Status.OPTIMAL,
                  "unified_return_status": _UNIFIED.get(status, "SOLVER_RET_UNKNOWN"),
-                 "iter_count": 1 if self.kind == "sqp_rti" else n_it, "t_wall_total": t1 - t0,
+                 "iter_count": 1 if self.kind == "sqp_rti" else n_it, "t_wall_total": h.solve_time(t1 - t0),
                  "t_wall_QP": h.stat_float("time_qp"), "t_wall_jacobian": h.stat_float("time_lin"),
                  "acados_time_tot": h.stat_float("time_tot"), "acados_status": code,
                  "qp_iter_count": int(np.sum(qp_iters)),
