@@ -382,22 +382,23 @@ class Handle:
 
 
 _LIBC = ctypes.CDLL(None)
+_NULL: list[int] = []  # /dev/null, opened once per process (opening it per solve: ~25 us of ~80)
 
 
 @contextlib.contextmanager
 def _quiet_stdout() -> Iterator[None]:
     """File descriptor 1 on /dev/null for the duration (C stdio flushed on both ends)."""
+    if not _NULL:
+        _NULL.append(os.open(os.devnull, os.O_WRONLY))
     _LIBC.fflush(None)
     saved = os.dup(1)
-    null = os.open(os.devnull, os.O_WRONLY)
     try:
-        os.dup2(null, 1)
+        os.dup2(_NULL[0], 1)
         yield
     finally:
         _LIBC.fflush(None)
         os.dup2(saved, 1)
         os.close(saved)
-        os.close(null)
 
 
 class StageBuffers:
