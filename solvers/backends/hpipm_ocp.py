@@ -122,6 +122,8 @@ class OcpForm:
             row_dyn.append(np.arange(nx + lin.size) < nx)
         ngs.append(0)
         rows = np.concatenate(rows).astype(np.int64)
+        if rows.size != n_eq + n_g:
+            raise ValueError(f"internal: {rows.size} of {n_eq + n_g} constraint rows placed on a stage")
         dims = {"N": N, "nx": nxs, "nu": nus, "ng": ngs}
         h_src, H = _permuted_pattern(qp.P, perm)
         a_map, A = _constraint_map(qp, E, perm, rows, np.concatenate(row_stage),
@@ -220,13 +222,11 @@ def _constraint_map(qp: Any, E: sp.csr_matrix | None, perm: np.ndarray, rows: np
             src = by_row[start[e.col][which] + offset]
             parts.append((qp.n_eq + e.row[which], a.col[src], src, -e.data[which]))
     row, col, src, coef = (np.concatenate(v) for v in zip(*parts))
-    inv_row = np.full(qp.n_eq + qp.n_ineq, -1)
+    inv_row = np.empty(rows.size, dtype=np.int64)  # rows: every constraint row once (OcpForm.of)
     inv_row[rows] = np.arange(rows.size)
     inv_col = np.empty(perm.size, dtype=np.int64)
     inv_col[perm] = np.arange(perm.size)
     r, c = inv_row[row], inv_col[col]
-    keep = r >= 0
-    r, c, src, coef = r[keep], c[keep], src[keep], coef[keep]
     # stage k's columns: x_k, u_k (its block); a dynamics row also reaches x_{k+1}
     width = np.add(dims["nx"], dims["nu"])
     first = np.concatenate([[0], np.cumsum(width)])
