@@ -127,7 +127,7 @@ class OcpForm:
         dims = {"N": N, "nx": nxs, "nu": nus, "ng": ngs}
         h_src, H = _permuted_pattern(qp.P, perm)
         a_map, A = _constraint_map(qp, E, perm, rows, np.concatenate(row_stage),
-                                             np.concatenate(row_dyn), dims)
+                                   np.concatenate(row_dyn), dims)
         form = cls(qp, perm, rows, n_eq, E, H, A, dims, h_src, a_map)
         form.refresh()
         return form
@@ -190,10 +190,10 @@ def _permuted_pattern(P: Any, perm: np.ndarray) -> tuple[np.ndarray, sp.csc_matr
     c = P.tocoo()
     inv = np.empty(perm.size, dtype=np.int64)
     inv[perm] = np.arange(perm.size)
-    r, k = inv[c.row], inv[c.col]
-    order = np.lexsort((r, k))
+    r, col = inv[c.row], inv[c.col]
+    order = np.lexsort((r, col))
     n = perm.size
-    indptr = np.concatenate([[0], np.cumsum(np.bincount(k, minlength=n))])
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(col, minlength=n))])
     return order, sp.csc_matrix((np.zeros(order.size), r[order], indptr), shape=(n, n))
 
 
