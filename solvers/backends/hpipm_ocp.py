@@ -47,6 +47,7 @@ from .casadi_backend import _sparsity
 # parameters x0, q, r, c that change every solve.
 # (the rest of the layout: ``LQData.same_layout``, the finite pattern of d included)
 _MATRICES = ("A", "B", "Q", "R", "C", "D", "d")
+_IN_H, _IN_A = {"Q", "R"}, {"A", "B", "C", "D"}  # which of them the structured H and A hold
 
 
 @dataclass
@@ -326,7 +327,7 @@ class HpipmOcpBackend(Backend):
         self._lq: Any = None  # the LQData the current form was built or updated for
         self._form: OcpForm | None = None
         self._fn: ca.Function | None = None
-        self._dm: tuple[ca.DM, ca.DM] | None = None
+        self._dm: list[ca.DM | None] = [None, None]  # H, A as the conic function takes them
         self._patterns: tuple[ca.Sparsity, ca.Sparsity] | None = None
 
     def _prepare(self, lq: Any) -> str:
@@ -341,10 +342,13 @@ class HpipmOcpBackend(Backend):
                 return "vectors"
             self._form.qp.update_matrices(**changed)
             self._form.refresh()
-            self._dm = None
+            for i, fields in enumerate((_IN_H, _IN_A)):
+                if fields & changed.keys():
+                    self._dm[i] = None
             self._lq = lq
             return "values"
-        self._lq = self._form = self._fn = self._dm = None
+        self._lq = self._form = self._fn = None
+        self._dm = [None, None]
         qp = _lq_module().ParametricQP(lq, "sparse", dense_blocks=True)
         form = OcpForm.of(qp)
         opts = {"error_on_fail": False, "hpipm": hpipm_options(self.profile, form.pairs()), **form.dims}
@@ -367,8 +371,9 @@ class HpipmOcpBackend(Backend):
             return RawSolution(Status.ERROR, message=str(exc))
         form = self._form
         prob = form.qp.problem(x0=problem.x0, q=problem.q, r=problem.r, c=problem.c)
-        if self._dm is None:
-            self._dm = (ca.DM(self._patterns[0], form.H.data), ca.DM(self._patterns[1], form.A.data))
+        for i, M in enumerate((form.H, form.A)):
+            if self._dm[i] is None:  # values from a list: a numpy array goes in entry by entry
+                self._dm[i] = ca.DM(self._patterns[i], M.data.tolist())
         args = form.vectors(prob)
         setup_time = time.perf_counter() - t0
         t1 = time.perf_counter()
