@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from ..backends import Backend, RawSolution, WarmStart, _lq_module
+from ..backends.options import gap_tolerances
 from ..types import Profile, Status
 from . import build
 from .build import COMP_FLOOR, INF, Build, Handle, StageBuffers, column_major
@@ -104,12 +105,14 @@ class AcadosLQBackend(Backend):
         each pair gets tol / (10 m), m the pairs (sides and slack bounds) of the horizon,
         and at most tol / 100 (measured on t5.2-spiral's LMPC, N = 50, 1500 steps, default
         profile: 32 steps' gaps over its 1e-3 with tol / 100 alone, 10 with tol / 1000, 2
-        with this; median HPIPM iterations 6 and solver time the same for all three)."""
+        with this; median HPIPM iterations 6 and solver time the same for all three). The
+        stationarity is at most tol / 100, since the gap also sums x'r (2 steps to 0 there).
+        Both bounds are ``options.gap_tolerances``, shared with ``hpipm``."""
         p = self.profile
         tol = p.tol if p.eps_abs is None else p.eps_abs
-        pairs = sum(form.lam_size(k) for k in range(form.N + 1)) // 2
-        comp = max(min(tol / 100, tol / (10 * pairs)), COMP_FLOOR if form.absent else 0.0)
-        for field, value in (("qp_tol_stat", tol / 10), ("qp_tol_eq", tol / 10), ("qp_tol_ineq", tol / 10),
+        stat, comp = gap_tolerances(p, sum(form.lam_size(k) for k in range(form.N + 1)) // 2)
+        comp = max(comp, COMP_FLOOR if form.absent else 0.0)
+        for field, value in (("qp_tol_stat", stat), ("qp_tol_eq", tol / 10), ("qp_tol_ineq", tol / 10),
                              ("qp_tol_comp", comp), ("qp_iter_max", p.max_iter or 100)):
             self._h.option(field, value)
 

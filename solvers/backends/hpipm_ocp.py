@@ -42,6 +42,7 @@ import scipy.sparse as sp
 from ..types import Profile, Status
 from . import Backend, RawSolution, WarmStart, _lq_module, classify
 from .casadi_backend import _sparsity
+from .options import gap_tolerances
 
 # LQData fields whose values (not only shapes) the compiled form holds; the rest are the
 # parameters x0, q, r, c that change every solve.
@@ -256,7 +257,8 @@ def hpipm_options(p: Profile, pairs: int = 0) -> dict:
     """HPIPM's options at profile ``p``: "robust" mode, its residual tolerances a decade
     (stationarity, equality, inequality) and two decades (complementarity) below the
     tolerance asked for (``eps_abs``, else ``tol``), stationarity and complementarity
-    also low enough for the duality gap the session judges at ``tol`` (below), the floors
+    also low enough for the duality gap the session judges at ``tol`` (below; the SQP's
+    step QPs are asked for 1e-7 and judged at 1e-3), the floors
     of its slacks and multipliers (t_min, lam_min) at 1e-30; the "default" profile is
     judged at 1e-3 and gets the options of "low".
 
@@ -270,13 +272,10 @@ def hpipm_options(p: Profile, pairs: int = 0) -> dict:
     With the floors at 1e-30 the mid profile converges in 15-21 iterations.
 
     ``pairs``: the complementarity pairs the session's gap sums (finite bounds and rows).
-    Each pair then gets at most tol / (10 pairs), as ``acados/hpipm`` does: at tol / 100
-    alone the RTI QPs of t5.2-eight's far start (N = 50, 2,700 pairs) had gaps of 3e-3
-    and 8e-3, over the profile's 1e-3, on steps 1 and 3 of the first five. The judged
-    tolerance, not the one asked for: the SQP's step QPs, asked for 1e-7 and judged at
-    1e-3, keep 1e-9 per pair (at 1e-7 / (10 pairs) HPIPM stopped at its minimum step
-    length on most t5.2-spiral far-start steps, and ``sqp/hpipm``'s loop diverged at step
-    132).
+    Stationarity and complementarity are ``options.gap_tolerances``, shared with
+    ``acados/hpipm``: each pair at most tol / (10 pairs), where tol / 100 alone left the RTI
+    QPs of t5.2-eight's far start (N = 50, 2,700 pairs) gaps of 3e-3 and 8e-3, over the
+    profile's 1e-3, on steps 1 and 3 of the first five.
 
     Stationarity: the gap (qpsolvers' primal minus dual objective) also holds x'r, r the
     stationarity residual, summed over every variable: at most tol / 100. At tol / 10 the
@@ -292,10 +291,9 @@ def hpipm_options(p: Profile, pairs: int = 0) -> dict:
     at its minimum step length on every far-start step of t5.2-spiral (``sqp/hpipm``
     took 42-50 SQP iterations there in "robust", as ``sqp/clarabel`` does).
     """
-    tol = p.tol if p.eps_abs is None else p.eps_abs  # asked for
-    judged = p.tol  # the session's verdict: the gap sums x'r and the pairs
-    comp = min(tol / 100, judged / (10 * pairs)) if pairs else tol / 100
-    return {"mode": "robust", "iter_max": p.max_iter or 100, "res_g_max": min(tol / 10, judged / 100),
+    tol = p.tol if p.eps_abs is None else p.eps_abs
+    stat, comp = gap_tolerances(p, pairs)
+    return {"mode": "robust", "iter_max": p.max_iter or 100, "res_g_max": stat,
             "res_b_max": tol / 10, "res_d_max": tol / 10, "res_m_max": comp,
             "lam_min": 1e-30, "t_min": 1e-30}
 
