@@ -27,6 +27,9 @@ judges it with the same residuals as every QP backend on the sparse QP it compil
 the clock has stopped. Move blocking is refused (it couples stages). Tolerances as for
 ``hpipm`` (``solvers.backends.hpipm_ocp.hpipm_options``): the residuals a decade and the
 complementarity low enough for the session's summed duality gap (``_set_options``).
+HPIPM runs in its SPEED mode; a QP it stops on at "minimum step length" or NaN is solved
+again by a second solver generated in ``FALLBACK_MODE`` (ROBUST), both attempts counted
+(``AcadosLQBackend._solve_again``).
 """
 from __future__ import annotations
 
@@ -47,6 +50,9 @@ __all__ = ["AcadosLQBackend"]
 #: HPIPM's return codes (hpipm_common.h)
 _QP_STATUS = {0: ("success", Status.OPTIMAL), 1: ("maximum iterations reached", Status.MAX_ITER),
               2: ("minimum step length", Status.INACCURATE), 3: ("NaN in the computations", Status.ERROR)}
+#: HPIPM's failures that are solved again by a solver generated in ``FALLBACK_MODE``
+_RETRY = (2, 3)
+FALLBACK_MODE = "ROBUST"
 # LQData fields whose values are set once per structure (the rest change every solve)
 _DATA = ("Q", "R", "u_lb", "u_ub", "x_lb", "x_ub", "C", "D", "d", "rho", "rho_quad")
 
@@ -54,8 +60,11 @@ _DATA = ("Q", "R", "u_lb", "u_ub", "x_lb", "x_ub", "C", "D", "d", "rho", "rho_qu
 class AcadosLQBackend(Backend):
     """acados (SQP_RTI on a linear model: one HPIPM QP) for LQ problems (module docstring).
 
-    ``hpipm_mode`` (SPEED, BALANCE, ROBUST; default SPEED, as ``hpipm``) and ``cond_N``
-    are part of the generated solver."""
+    ``hpipm_mode`` (SPEED, BALANCE, ROBUST) and ``cond_N`` are part of the generated solver.
+    The default is SPEED: on the LMPC (t5.1-eight, N = 50, 140 steps) it took 7 iterations
+    a step (median) against 16 in BALANCE or ROBUST, every answer verified at the default,
+    "mid" and "high" profiles. A QP it fails is solved again in ``FALLBACK_MODE``
+    (:meth:`_solve_again`)."""
 
     accepts = "lq"
 
@@ -69,6 +78,7 @@ class AcadosLQBackend(Backend):
         self._h: Handle | None = None
         self._dyn: tuple | None = None
         self._built_unreported = False
+        self._fallback: AcadosLQBackend | None = None  # the FALLBACK_MODE solver, built on first use
 
     # ------------------------------------------------------------------ structure and data
     def _prepare(self, lq: Any) -> str:
@@ -216,9 +226,12 @@ class AcadosLQBackend(Backend):
 
     # ------------------------------------------------------------------ solve
     def prepare(self, problem: Any) -> None:
-        """Generate and build (or load from the cache) the solver for this LQData's layout now."""
+        """Generate and build (or load from the cache) the solver for this LQData's layout
+        now, and the ``FALLBACK_MODE`` one, so that no build falls in a solve."""
         if isinstance(problem, _lq_module().LQData) and problem.blocks is None:
             self._built_unreported = self._prepare(problem) == "setup"
+            if self.hpipm_mode != FALLBACK_MODE:
+                self._fallback_solver().prepare(problem)
 
     def solve(self, problem: Any, warm: WarmStart | None) -> RawSolution:
         """Solve an LQData with the generated acados solver, rebuilt only when the layout changes."""
@@ -248,6 +261,9 @@ class AcadosLQBackend(Backend):
         if (how == "setup" or self._built_unreported) and self.build is not None:
             extra["build"] = dict(self.build.__dict__)  # the first solve reports a build done in prepare
         self._built_unreported = False
+        if qp_status in _RETRY and self.hpipm_mode != FALLBACK_MODE:
+            return self._solve_again(problem, warm, f"{self.hpipm_mode}: {text} after {qp_iter} iterations",
+                                     qp_iter, setup_time, solve_time, extra)
         out = RawSolution(status, iterations=qp_iter, setup_time=setup_time, solve_time=solve_time,
                           message=text, extra=extra)
         if status not in (Status.ERROR, Status.INFEASIBLE):
@@ -255,6 +271,34 @@ class AcadosLQBackend(Backend):
             if np.all(np.isfinite(x)):
                 out.x, out.y, out.z, out.z_box = x, y, z, z_box
         return out
+
+    def _solve_again(self, problem: Any, warm: WarmStart | None, failed: str, iters: int,
+                     setup_time: float, solve_time: float, extra: dict) -> RawSolution:
+        """The answer of a second solver, generated in ``FALLBACK_MODE`` (built on its first
+        use, then cached like any other), to a QP this one failed; both attempts' iterations
+        and times are counted, and ``extra["fallback"]`` says what failed. Measured on the
+        step QPs of ``sqp/acados/hpipm`` from t5.2-spiral's far start (N = 50, asked for
+        1e-7), first 60 steps: SPEED alone failed a step QP in 40 of them, ending their SQP
+        solves; with the fallback, ROBUST solved all 197 QPs SPEED failed and 9 steps stayed
+        unverified, all at the SQP's iteration limit (``sqp/hpipm``: 11, ``sqp/clarabel``:
+        5). ROBUST, not BALANCE: on ``tests``' large-cost LQ at the "high" profile BALANCE
+        fails too. Switching the built solver's mode at run time (``qp_hpipm_mode``) is not
+        the same: after a failed SPEED solve it failed again on a QP that a generated
+        BALANCE or ROBUST solver solves."""
+        out = self._fallback_solver().solve(problem, warm)
+        out.iterations = (out.iterations or 0) + iters
+        out.setup_time += setup_time
+        out.solve_time += solve_time
+        built = out.extra.pop("build", None)
+        out.extra = {**extra, **out.extra, "fallback": failed, **({"fallback_build": built} if built else {})}
+        return out
+
+    def _fallback_solver(self) -> AcadosLQBackend:
+        """The ``FALLBACK_MODE`` backend beside this one (made on first use)."""
+        if self._fallback is None:
+            self._fallback = AcadosLQBackend(self.name, self.profile, self.time_limit,
+                                             hpipm_mode=FALLBACK_MODE, cond_N=self.cond_N)
+        return self._fallback
 
     def _unpack(self, lq: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
         """(x, y, z, z_box) of the sparse QP form from acados' iterate (module docstring)."""
@@ -279,6 +323,9 @@ class AcadosLQBackend(Backend):
         return x, y, z, z_box
 
     def close(self) -> None:
-        """Drop the acados solver and its handle (the built library stays on disk)."""
+        """Drop the acados solvers and their handles (the built libraries stay on disk)."""
+        if self._fallback is not None:
+            self._fallback.close()
+            self._fallback = None
         self._solver = self._h = None
         self._lq = self._form = None

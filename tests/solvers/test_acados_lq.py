@@ -76,11 +76,17 @@ def test_acados_lq_equals_clarabel_on_a_generic_lq(seed):
 def test_prepare_builds_before_the_first_solve_which_reports_the_build():
     """Session.prepare makes the generated solver for an LQ layout (the LMPC's setup calls
     it, so the build counts as setup, not as step 0); the first solve then only sets
-    values, says so, still carries the build's record, and equals Clarabel."""
+    values, says so, still carries the build's record, and equals Clarabel. The fallback
+    mode's solver is made in prepare too, so that no build falls in a step."""
+    from solvers.acados.lq_backend import FALLBACK_MODE
+
     lq = constrained_lq(0)
     lq2 = dataclasses.replace(lq, Q=2.0 * lq.Q)  # the step's data differ from the prepared
     with session() as s:
         assert s.prepare(lq) >= 0.0
+        fallback = s._backend._fallback
+        assert fallback is not None and fallback.hpipm_mode == FALLBACK_MODE and fallback.build is not None
+        assert fallback.build.key != s._backend.build.key
         res = s.solve(lq2)
         again = s.solve(lq2)
     assert res.extra["update"] == "values" and "build" in res.extra
@@ -253,3 +259,27 @@ def test_a_declaration_the_rows_broke_is_an_error_with_its_reason():
         qp.update_matrices(D=CD[:, :, nx:] * np.array([1.0, 2.0])[None, :, None])
         res = s.solve(qp)
     assert res.status is Status.ERROR and "cd_twins: row 1 is declared row 0 negated" in res.message
+
+
+
+def test_a_qp_hpipm_fails_in_speed_mode_is_solved_again_by_a_robust_mode_solver(monkeypatch):
+    """HPIPM in its SPEED mode (the default build) stops at "minimum step length" on this
+    LQ problem (a large linear cost, asked for 1e-6): the backend solves it again with a
+    solver generated in ``FALLBACK_MODE``, whose answer equals Clarabel's; both attempts'
+    iterations are counted and the first one's failure is recorded."""
+    import solvers.acados.lq_backend as lq_backend
+
+    base = constrained_lq(6)
+    lq = dataclasses.replace(base, q=1e3 * base.q, r=1e3 * base.r)
+    ref = reference(lq)
+    with session() as s:
+        res = s.solve(lq)
+        assert s._backend._fallback.hpipm_mode == lq_backend.FALLBACK_MODE != "SPEED"
+    assert res.extra["fallback"] == "SPEED: minimum step length after 100 iterations"
+    assert res.iterations > 100
+    assert_same(res, ref)
+    monkeypatch.setattr(lq_backend, "_RETRY", ())  # SPEED alone: its own failure, unverified
+    with session() as s:
+        alone = s.solve(lq)
+    assert alone.status is Status.INACCURATE and alone.message == "minimum step length"
+    assert not alone.success("mid") and "fallback" not in alone.extra
