@@ -78,7 +78,7 @@ class AcadosLQBackend(Backend):
         self._h: Handle | None = None
         self._dyn: tuple | None = None
         self._built_unreported = False
-        self._fallback: AcadosLQBackend | None = None  # the FALLBACK_MODE solver, built on first use
+        self._fallback: AcadosLQBackend | None = None  # the FALLBACK_MODE solver (prepare or first use)
 
     # ------------------------------------------------------------------ structure and data
     def _prepare(self, lq: Any) -> str:
@@ -274,17 +274,17 @@ class AcadosLQBackend(Backend):
 
     def _solve_again(self, problem: Any, warm: WarmStart | None, failed: str, iters: int,
                      setup_time: float, solve_time: float, extra: dict) -> RawSolution:
-        """The answer of a second solver, generated in ``FALLBACK_MODE`` (built on its first
-        use, then cached like any other), to a QP this one failed; both attempts' iterations
-        and times are counted, and ``extra["fallback"]`` says what failed. Measured on the
-        step QPs of ``sqp/acados/hpipm`` from t5.2-spiral's far start (N = 50, asked for
-        1e-7), first 60 steps: SPEED alone failed a step QP in 40 of them, ending their SQP
-        solves; with the fallback, ROBUST solved all 197 QPs SPEED failed and 9 steps stayed
-        unverified, all at the SQP's iteration limit (``sqp/hpipm``: 11, ``sqp/clarabel``:
-        5). ROBUST, not BALANCE: on ``tests``' large-cost LQ at the "high" profile BALANCE
-        fails too. Switching the built solver's mode at run time (``qp_hpipm_mode``) is not
-        the same: after a failed SPEED solve it failed again on a QP that a generated
-        BALANCE or ROBUST solver solves."""
+        """The answer of a second solver, generated in ``FALLBACK_MODE`` (in :meth:`prepare`,
+        else on first use; cached on disk like any other), to a QP this one failed. Both
+        attempts' iterations and times are counted, and ``extra["fallback"]`` says what
+        failed. Measured on the step QPs of ``sqp/acados/hpipm`` from t5.2-spiral's far start
+        (N = 50, asked for 1e-7), first 60 steps: SPEED alone failed a step QP in 40 of them,
+        ending their SQP solves; with the fallback, ROBUST solved all 197 QPs SPEED failed
+        and 9 steps stayed unverified, all at the SQP's iteration limit (``sqp/hpipm``: 11,
+        ``sqp/clarabel``: 5). ROBUST, not BALANCE: on ``tests``' large-cost LQ at the "high"
+        profile BALANCE fails too. Switching the built solver's mode at run time
+        (``qp_hpipm_mode``) is not the same: after a failed SPEED solve it failed again on a
+        QP that a generated BALANCE or ROBUST solver solves."""
         out = self._fallback_solver().solve(problem, warm)
         out.iterations = (out.iterations or 0) + iters
         out.setup_time += setup_time
