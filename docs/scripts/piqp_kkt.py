@@ -1,6 +1,6 @@
 """PIQP's KKT solvers on the LMPC QP of step 0 (t5.1-eight), in three variable orders.
 
-    python docs/scripts/piqp_kkt.py [N]
+    python docs/scripts/piqp_kkt.py [N] [scenario]
 
 Takes the sparse QP the LMPC poses at step 0 with horizon N (default 50), as the ``piqp``
 backend hands it to PIQP (rows with an infinite bound dropped), then solves it
@@ -49,7 +49,7 @@ def solve(qp, kkt: str, perm: np.ndarray) -> tuple:
 
 def main() -> None:
     N = int(sys.argv[1]) if len(sys.argv) > 1 else 50
-    inst = dataclasses.replace(get_scenario("t5.1-eight"), horizon=N).build()
+    inst = dataclasses.replace(get_scenario(sys.argv[2] if len(sys.argv) > 2 else "t5.1-eight"), horizon=N).build()
     ocp = LQTracking(inst, N)
     qp = finite_form(ocp.lq_at(0, inst.x0).compile("sparse").problem(), Conversions(), as_csc, move_box=False).problem
     n, n_traj = qp.q.size, N * (ocp.lq.nx + ocp.lq.nu)
