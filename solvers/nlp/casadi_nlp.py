@@ -122,7 +122,12 @@ def qp_options(plugin: str, tol: float, *, structure: dict | None = None) -> dic
     if plugin == "piqp":
         return {"piqp": {"eps_abs": tol, "eps_rel": 0.0, "verbose": False}, "error_on_fail": False}
     if plugin == "qpoases":
-        return {"printLevel": "none", "sparse": True, "error_on_fail": False}
+        # enableEqualities: rows with lba == uba (the dynamics) are equalities, always active.
+        # Without it qpOASES starts them as inequalities: on the RTI step of t4.3-eight (one
+        # quad, N = 10; full-rank equalities, positive definite Hessian) its initial homotopy
+        # stopped at a division by zero in the TQ factorisation ("Initialisation failed") on
+        # every step; with it, 30 of 30 steps verified (measured)
+        return {"printLevel": "none", "sparse": True, "enableEqualities": True, "error_on_fail": False}
     if plugin == "ipopt":
         # an interior point on a convex QP: the constant Hessian and Jacobians evaluated once,
         # no bound relaxation (the QP's bounds are the step's exact box)

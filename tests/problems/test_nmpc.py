@@ -246,6 +246,25 @@ def test_rti_converges_to_the_nmpc_solution(inst, qp):
     np.testing.assert_allclose(out.u, ref.u, atol=1e-5)
 
 
+def test_qpoases_takes_the_rti_steps_with_the_dynamics_as_equalities():
+    """qpOASES, told that rows with equal bounds are equalities (``enableEqualities``), takes
+    the RTI steps of t4.3-eight (one quad, N = 10), each verified, the first step's input that
+    of the same step through piqp. Without the option its initial homotopy stopped at a
+    division by zero in the TQ factorisation on every step (measured)."""
+    from problems.scenarios import get_scenario
+
+    scen = get_scenario("t4.3-eight").build()
+    ctl = make_controller("nmpc_rti", scen, backend="casadi/sqpmethod+qpoases", horizon=10)
+    ref = make_controller("nmpc_rti", scen, backend="casadi/sqpmethod+piqp", horizon=10)(0, scen.x0)
+    step, x = scen.plant.stepper(4), scen.x0
+    for k in range(3):
+        out = ctl(k, x)
+        assert out.result.status is Status.OPTIMAL and out.result.success(), out.result.message
+        if k == 0:
+            np.testing.assert_allclose(out.u, ref.u, atol=1e-5)
+        x = np.asarray(step(x, out.u, np.zeros(scen.plant.nw), scen.dt)).ravel()
+
+
 def test_initial_plan_is_a_verified_qp_step_toward_the_reference(inst):
     """The cold start's plan: one Gauss-Newton QP step from the reference, verified by its
     QP residuals, starting at the measured state."""
