@@ -278,7 +278,7 @@ class AcadosLQBackend(Backend):
         else on first use; cached on disk like any other), to a QP this one failed. Both
         attempts' iterations and times are counted, and ``extra["fallback"]`` says what
         failed. Measured on the step QPs of ``sqp/acados/hpipm`` from t5.2-spiral's far start
-        (N = 50, asked for 1e-7), first 60 steps: SPEED alone failed a step QP in 40 of them,
+        (N = 50, asked for 1e-7), first 60 steps: SPEED alone failed a step QP in 39 of them,
         ending their SQP solves; with the fallback, ROBUST solved all 197 QPs SPEED failed
         and 9 steps stayed unverified, all at the SQP's iteration limit (``sqp/hpipm``: 11,
         ``sqp/clarabel``: 5). ROBUST, not BALANCE: on ``tests``' large-cost LQ at the "high"
