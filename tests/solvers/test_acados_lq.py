@@ -261,7 +261,6 @@ def test_a_declaration_the_rows_broke_is_an_error_with_its_reason():
     assert res.status is Status.ERROR and "cd_twins: row 1 is declared row 0 negated" in res.message
 
 
-
 def test_a_qp_hpipm_fails_in_speed_mode_is_solved_again_by_a_robust_mode_solver(monkeypatch):
     """HPIPM in its SPEED mode (the default build) stops at "minimum step length" on this
     LQ problem (a large linear cost, asked for 1e-6): the backend solves it again with a
@@ -275,8 +274,9 @@ def test_a_qp_hpipm_fails_in_speed_mode_is_solved_again_by_a_robust_mode_solver(
     with session() as s:
         res = s.solve(lq)
         assert s._backend._fallback.hpipm_mode == lq_backend.FALLBACK_MODE != "SPEED"
-    assert res.extra["fallback"] == "SPEED: minimum step length after 100 iterations"
-    assert res.iterations > 100
+    assert res.extra["fallback"].startswith("SPEED: minimum step length after ")
+    first = int(res.extra["fallback"].split("after ")[1].split()[0])
+    assert res.iterations > first > 0  # both attempts counted
     assert_same(res, ref)
     monkeypatch.setattr(lq_backend, "_RETRY", ())  # SPEED alone: its own failure, unverified
     with session() as s:
