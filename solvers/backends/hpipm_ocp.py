@@ -186,12 +186,18 @@ def _values(qp: Any) -> np.ndarray:
     return qp.A.data if qp.G is None else np.concatenate([qp.A.data, qp.G.data])
 
 
+def _inverse(perm: np.ndarray) -> np.ndarray:
+    """The inverse of a permutation: ``_inverse(p)[p[i]] == i``."""
+    inv = np.empty(perm.size, dtype=np.int64)
+    inv[perm] = np.arange(perm.size)
+    return inv
+
+
 def _permuted_pattern(P: Any, perm: np.ndarray) -> tuple[np.ndarray, sp.csc_matrix]:
     """(index into P.data of each entry, the CSC matrix) of P[perm][:, perm] on P's whole
     stored pattern."""
     c = P.tocoo()
-    inv = np.empty(perm.size, dtype=np.int64)
-    inv[perm] = np.arange(perm.size)
+    inv = _inverse(perm)
     r, col = inv[c.row], inv[c.col]
     order = np.lexsort((r, col))
     n = perm.size
@@ -224,11 +230,7 @@ def _constraint_map(qp: Any, E: sp.csr_matrix | None, perm: np.ndarray, rows: np
             src = by_row[start[e.col][which] + offset]
             parts.append((qp.n_eq + e.row[which], a.col[src], src, -e.data[which]))
     row, col, src, coef = (np.concatenate(v) for v in zip(*parts))
-    inv_row = np.empty(rows.size, dtype=np.int64)  # rows: every constraint row once (OcpForm.of)
-    inv_row[rows] = np.arange(rows.size)
-    inv_col = np.empty(perm.size, dtype=np.int64)
-    inv_col[perm] = np.arange(perm.size)
-    r, c = inv_row[row], inv_col[col]
+    r, c = _inverse(rows)[row], _inverse(perm)[col]  # rows: every constraint row once (OcpForm.of)
     # stage k's columns: x_k, u_k (its block); a dynamics row also reaches x_{k+1}
     width = np.add(dims["nx"], dims["nu"])
     first = np.concatenate([[0], np.cumsum(width)])
