@@ -235,11 +235,6 @@ class AcadosLQBackend(Backend):
 
     def solve(self, problem: Any, warm: WarmStart | None) -> RawSolution:
         """Solve an LQData with the generated acados solver, rebuilt only when the layout changes."""
-        lq_mod = _lq_module()
-        if not isinstance(problem, lq_mod.LQData):
-            return RawSolution(Status.ERROR, message=(
-                f"acados/hpipm solves LQ optimal control problems (solvers.lq.LQData or ParametricQP), "
-                f"not a {type(problem).__name__}; pick a QP backend"))
         if problem.blocks is not None:
             return RawSolution(Status.ERROR, message="acados/hpipm: move blocking couples stages; use a QP backend")
         t0 = time.perf_counter()

@@ -359,11 +359,6 @@ class HpipmOcpBackend(Backend):
 
     def solve(self, problem: Any, warm: WarmStart | None) -> RawSolution:
         """Solve an LQData as an OCP, updating the stage data in place when its layout holds."""
-        lq_mod = _lq_module()
-        if not isinstance(problem, lq_mod.LQData):
-            return RawSolution(Status.ERROR, message=(
-                f"hpipm solves LQ optimal control problems (solvers.lq.LQData or ParametricQP), "
-                f"not a {type(problem).__name__}; pick a QP backend"))
         t0 = time.perf_counter()
         try:
             how = self._prepare(problem)

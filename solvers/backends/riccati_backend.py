@@ -25,16 +25,12 @@ class RiccatiBackend(Backend):
 
     def solve(self, problem: Any, warm: WarmStart | None) -> RawSolution:
         """Solve an LQData by the Riccati recursion; bounded problems are refused as errors."""
-        lq_mod = _lq_module()
-        if not isinstance(problem, lq_mod.LQData):
-            return RawSolution(Status.ERROR, message=(
-                f"riccati solves LQ optimal control problems (solvers.lq.LQData or "
-                f"ParametricQP), not a {type(problem).__name__}; pick a QP backend"))
         if problem.has_inequalities():
             return RawSolution(Status.ERROR, message="riccati handles equality-constrained LQ only")
+        solve_riccati = _lq_module().solve_riccati
         t0 = time.perf_counter()
         try:
-            X, U, lam = lq_mod.solve_riccati(problem)
+            X, U, lam = solve_riccati(problem)
         except ValueError as exc:  # move blocking, or R + B'PB not positive definite
             return RawSolution(Status.ERROR, message=str(exc))
         solve_time = time.perf_counter() - t0

@@ -169,11 +169,6 @@ class RiccatiScreenBackend(Backend):
     def solve(self, problem: Any, warm: WarmStart | None) -> RawSolution:
         """One LQ problem by the cheapest path that answers: screen, active set, then the QP
         backend (warm-started from ``warm``); ``extra["path"]`` says which (module docstring)."""
-        lq_mod = _lq_module()
-        if not isinstance(problem, lq_mod.LQData):
-            return RawSolution(Status.ERROR, message=(
-                f"{self.name} solves LQ optimal control problems (solvers.lq.LQData or "
-                f"ParametricQP), not a {type(problem).__name__}; pick a QP backend"))
         t0 = time.perf_counter()
         built = self._structure
         reason, t_factor = self._prepare(problem)

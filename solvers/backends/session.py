@@ -160,7 +160,10 @@ class Session:
         prep = self._prepare(problem)
         warm = self._warm_start(warm_start, prep.qp)
         prepare_time = time.perf_counter() - t0
-        raw, call_time = self._call(prep.payload, warm)
+        if prep.refused:
+            raw, call_time = RawSolution(Status.ERROR, message=prep.refused), 0.0
+        else:
+            raw, call_time = self._call(prep.payload, warm)
         result = self._finish(raw, prepare_time + call_time, prep, reference)
         self._last = result
         for callback in tuple(_observers):  # after the clock: instrumentation, not solver time
@@ -182,12 +185,17 @@ class Session:
         """The backend's ``prepare`` on the payload a solve would hand it; nothing (no
         conversion either) for backends without one."""
         if self._backend is not None and type(self._backend).prepare is not Backend.prepare:
-            self._backend.prepare(self._prepare(problem).payload)
+            prep = self._prepare(problem)
+            if not prep.refused:
+                self._backend.prepare(prep.payload)
 
     def _prepare(self, problem: Any) -> _Prepared:
         if isinstance(problem, qpsolvers.Problem):
             problem = self._check(problem)
-            return _Prepared(problem, problem)
+            refused = "" if self.accepts != "lq" else (
+                f"{self.name} solves LQ optimal control problems (solvers.lq.LQData or ParametricQP), "
+                "not a qpsolvers.Problem; pick a QP backend")
+            return _Prepared(problem, problem, refused=refused)
         lq_mod = _lq_module()
         if isinstance(problem, lq_mod.ParametricQP):
             lq, parametric = problem.lq, problem
@@ -338,9 +346,12 @@ class _Prepared:
 
     ``qp`` is None for LQ-native backends until the session compiles the sparse QP to judge
     them on (after timing); ``parametric`` is the compiled form an LQ problem was solved in.
+    ``refused``: why the backend is not called (a QP handed to an LQ-native backend), the
+    result's message; "" when it is.
     """
 
     payload: Any
     qp: qpsolvers.Problem | None
     parametric: Any = None
     lq: Any = None
+    refused: str = ""

@@ -4,8 +4,9 @@ import pytest
 import qpsolvers
 import scipy.sparse as sp
 
-from solvers import open_session, solve
+from solvers import Status, available_backends, open_session, solve
 from solvers.metrics import kkt_qp
+from solvers.registry import accepts
 
 
 def good() -> qpsolvers.Problem:
@@ -50,3 +51,15 @@ def test_unknown_names_list_the_choices():
         open_session("osqp", time_limit=0)
     with pytest.raises(ValueError, match="cannot solve a dict"):
         solve({"P": 1}, "osqp")
+
+
+@pytest.mark.parametrize("backend", [b for b in available_backends() if accepts(b) == "lq"])
+def test_a_qp_handed_to_an_lq_native_backend_is_refused_with_a_recorded_error(backend):
+    """The session refuses it without calling the backend (nothing to set up or solve) and
+    records why, so a sweep keeps going."""
+    with open_session(backend) as session:
+        session.prepare(good())
+        result = session.solve(good())
+    assert result.status is Status.ERROR and not result.success()
+    assert result.message == (f"{backend} solves LQ optimal control problems (solvers.lq.LQData or "
+                              "ParametricQP), not a qpsolvers.Problem; pick a QP backend")
