@@ -75,17 +75,11 @@ def constrained_lq(seed: int, N: int = 8, nx: int = 5, nu: int = 2):
     row 1 missing at stage 3), rows 3 and 4 each other's negation (one two-sided row)."""
     import dataclasses
 
-    from solvers.lq import LQData, solve_riccati
+    from lq_cases import random_lq
+    from solvers.lq import solve_riccati
 
     rng = np.random.default_rng(seed)
-    A = np.eye(nx) + 0.3 * rng.standard_normal((N, nx, nx)) / np.sqrt(nx)
-    B = rng.standard_normal((N, nx, nu)) / np.sqrt(nx)
-    M = rng.standard_normal((N + 1, nx, nx))
-    Qs = M @ np.swapaxes(M, 1, 2) / nx + 0.1 * np.eye(nx)
-    M = rng.standard_normal((N, nu, nu))
-    Rs = M @ np.swapaxes(M, 1, 2) / nu + 0.1 * np.eye(nu)
-    lq = LQData(A=A, B=B, Q=Qs, R=Rs, x0=rng.standard_normal(nx), c=0.1 * rng.standard_normal((N, nx)),
-                q=rng.standard_normal((N + 1, nx)), r=rng.standard_normal((N, nu)))
+    lq = random_lq(rng, N, nx, nu)
     _, U0, _ = solve_riccati(lq)
     Uf = 0.5 * U0
     Xf = lq.rollout(Uf)

@@ -22,6 +22,8 @@ from solvers.backends.riccati_screen import RiccatiScreenBackend
 from solvers.lq import LQData, riccati_factor, solve_riccati
 from solvers.types import Status, get_profile
 
+from lq_cases import random_lq
+
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 
 
@@ -55,18 +57,6 @@ def assert_same(res, ref, *, atol=1e-4):
     scale = max(1.0, float(np.abs(ref.x).max()))
     np.testing.assert_allclose(res.x, ref.x, atol=atol * scale)
     assert abs(res.objective - ref.objective) <= 1e-6 * max(1.0, abs(ref.objective))
-
-
-def random_lq(seed: int, N: int = 8, nx: int = 5, nu: int = 2) -> LQData:
-    rng = np.random.default_rng(seed)
-    A = np.eye(nx) + 0.3 * rng.standard_normal((N, nx, nx)) / np.sqrt(nx)
-    B = rng.standard_normal((N, nx, nu)) / np.sqrt(nx)
-    M = rng.standard_normal((N + 1, nx, nx))
-    Q = M @ np.swapaxes(M, 1, 2) / nx + 0.1 * np.eye(nx)
-    M = rng.standard_normal((N, nu, nu))
-    R = M @ np.swapaxes(M, 1, 2) / nu + 0.1 * np.eye(nu)
-    return LQData(A=A, B=B, Q=Q, R=R, x0=rng.standard_normal(nx), c=0.1 * rng.standard_normal((N, nx)),
-                  q=rng.standard_normal((N + 1, nx)), r=rng.standard_normal((N, nu)))
 
 
 def constrained_lq(seed: int, *, factor: float = 0.5, rho_quad: float = 0.5) -> LQData:

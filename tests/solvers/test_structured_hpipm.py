@@ -16,6 +16,8 @@ from solvers.backends.hpipm_ocp import HpipmOcpBackend, structure
 from solvers.lq import LQData, solve_riccati
 from solvers.types import Status, get_profile
 
+from lq_cases import random_lq
+
 
 def session(factory, name, profile):
     return Session(name, factory, get_profile(profile), None)
@@ -61,14 +63,7 @@ def constrained_lq(seed: int, N: int = 8, nx: int = 5, nu: int = 2) -> LQData:
     """A random time-varying LQ problem whose input bounds, hard state bounds and (partly
     soft) general rows cut its unconstrained optimum; one row is missing at one stage."""
     rng = np.random.default_rng(seed)
-    A = np.eye(nx) + 0.3 * rng.standard_normal((N, nx, nx)) / np.sqrt(nx)
-    B = rng.standard_normal((N, nx, nu)) / np.sqrt(nx)
-    M = rng.standard_normal((N + 1, nx, nx))
-    Q = M @ np.swapaxes(M, 1, 2) / nx + 0.1 * np.eye(nx)
-    M = rng.standard_normal((N, nu, nu))
-    R = M @ np.swapaxes(M, 1, 2) / nu + 0.1 * np.eye(nu)
-    lq = LQData(A=A, B=B, Q=Q, R=R, x0=rng.standard_normal(nx), c=0.1 * rng.standard_normal((N, nx)),
-                q=rng.standard_normal((N + 1, nx)), r=rng.standard_normal((N, nu)))
+    lq = random_lq(rng, N, nx, nu)
     _, U0, _ = solve_riccati(lq)
     Uf = 0.5 * U0
     Xf = lq.rollout(Uf)
