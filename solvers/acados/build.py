@@ -52,8 +52,8 @@ from ..nlp.codegen import cpu_model, file_lock
 from . import install
 from .stage_calls import StageCalls
 
-__all__ = ["Build", "CFLAGS", "COMP_FLOOR", "INF", "Handle", "StageBuffers", "solver", "solver_key", "solvers_dir",
-           "template"]
+__all__ = ["Build", "CFLAGS", "COMP_FLOOR", "COND_BLOCK", "INF", "Handle", "StageBuffers", "cond_N", "solver",
+           "solver_key", "solvers_dir", "template"]
 
 #: flags of the generated C (-O1: as solvers.nlp.codegen, measured there; the solver's own
 #: work is in the prebuilt libacados/libhpipm/libblasfeo)
@@ -67,10 +67,22 @@ CFLAGS = "-O1 -march=native"
 INF = 1e6
 #: the complementarity the solvers are asked for is at least 10x that floor
 COMP_FLOOR = 10 * INF * 1e-16
+#: stages per block of HPIPM's partial condensing: the QP HPIPM solves has ceil(N / 3) stages
+#: (:func:`cond_N`). Measured, paired in one process (solve time with blocks of 3 / without
+#: condensing, medians): LMPC ``acados/hpipm`` two quads t5.1-eight 0.84 at N = 50, 0.82 at
+#: N = 10 (blocks of 2.5), 0.62 at N = 900; t5.2-spiral 0.94, three quads 0.98, one quad 0.85
+#: (N = 50); ``acados/sqp_rti`` on t5.2-eight (N = 50, the step) 0.91. Blocks of 2 and 5 were
+#: as good at one horizon and worse at another; blocks of 10 and 20 at N = 900 0.83 and 1.54
+COND_BLOCK = 3
 FORMAT = 1  # bump when the generated problems' layout changes (invalidates the cache)
 BUILD_TIMEOUT = 1800.0
 _JSON = "acados_ocp.json"
 _MANIFEST = "cablebench-build.json"
+
+
+def cond_N(N: int, given: int | None = None) -> int:
+    """HPIPM's partial-condensing horizon: ``given``, else ceil(N / COND_BLOCK)."""
+    return int(given) if given else max(1, -(-N // COND_BLOCK))
 
 
 @dataclass

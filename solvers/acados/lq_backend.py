@@ -5,7 +5,8 @@ It takes the LQ problem itself (an :class:`solvers.lq.LQData`; sessions pass
 ``ParametricQP.lq``) and solves it as an acados OCP generated once per structure
 (:mod:`solvers.acados.build`): one real-time iteration (``SQP_RTI``) of an OCP with linear
 dynamics and a linear least-squares cost is exactly one QP, the LQ problem, solved by
-HPIPM's Riccati-based IPM (partial condensing, horizon ``cond_N``, default N: none).
+HPIPM's Riccati-based IPM on the partially condensed QP (horizon ``cond_N``, default
+``build.cond_N``: ceil(N / 3) stages, measured there).
 
 - dynamics ``x+ = A_k x + B_k u + c_k``, with ``[vec(A_k), vec(B_k), c_k]`` the stage's
   parameters (set when they change), so one build serves every linearisation;
@@ -60,8 +61,8 @@ _DATA = ("Q", "R", "u_lb", "u_ub", "x_lb", "x_ub", "C", "D", "d", "rho", "rho_qu
 class AcadosLQBackend(Backend):
     """acados (SQP_RTI on a linear model: one HPIPM QP) for LQ problems (module docstring).
 
-    ``hpipm_mode`` (SPEED, BALANCE, ROBUST) and ``cond_N`` are part of the generated solver.
-    The default is SPEED: on the LMPC (t5.1-eight, N = 50, 140 steps) it took 7 iterations
+    ``hpipm_mode`` (SPEED, BALANCE, ROBUST) and ``cond_N`` (default ``build.cond_N``) are part
+    of the generated solver. The default mode is SPEED: on the LMPC (t5.1-eight, N = 50, 140 steps) it took 7 iterations
     a step (median) against 16 in BALANCE or ROBUST, every answer verified at the default,
     "mid" and "high" profiles. A QP it fails is solved again in ``FALLBACK_MODE``
     (:meth:`_solve_again`)."""

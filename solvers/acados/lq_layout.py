@@ -96,7 +96,7 @@ class _Form:
     def structure(self, hpipm_mode: str, cond_N: int | None) -> dict:
         return {"kind": "lq", "nx": self.nx, "nu": self.nu, "N": self.N, "ng": self.ng, "idxbu": self.ibu,
                 "idxbx": self.ibx, "idxsbx": np.flatnonzero(self.soft_x), "idxsg": np.flatnonzero(self.soft_g),
-                "hpipm_mode": hpipm_mode, "cond_N": int(cond_N or self.N)}
+                "hpipm_mode": hpipm_mode, "cond_N": build.cond_N(self.N, cond_N)}
 
     def ns(self, k: int) -> int:
         """Slacks of acados stage k: soft bx (not at stage 0), then soft g (not at N)."""

@@ -115,7 +115,8 @@ class AcadosNLPBackend:
     generated an 8.3 MB C file that had not compiled after 7.5 minutes), ``max_iter``
     (SQP iterations, default ``SQP_MAX_ITER``), ``solver_options`` (acados run-time
     options, e.g. ``{"globalization": "MERIT_BACKTRACKING"}``, and ``cond_N``, the partial
-    condensing horizon, default N: part of the generated solver).
+    condensing horizon: part of the generated solver, default ``build.cond_N``, ceil(N / 3);
+    ``cond_N = N`` is acados' own default, no condensing).
     """
 
     accepts = "nlp"
@@ -170,7 +171,7 @@ class AcadosNLPBackend:
         return {"kind": "nlp", "model": ocp.model.key, "nx": ocp.nx, "nu": ocp.nu, "N": N, "ng": len(ocp.G),
                 "nh": ocp.nh, "path": ocp.path.key if ocp.path else "",
                 "idxbx": lay.ib, "idxsbx": lay.pos_soft, "nlp_solver": NLP_SOLVERS[self.kind],
-                "qp_solver": NLP_QP[self.qp], "cond_N": int(self.cond_N or N), "hessian": "GAUSS_NEWTON"}
+                "qp_solver": NLP_QP[self.qp], "cond_N": build.cond_N(N, self.cond_N), "hessian": "GAUSS_NEWTON"}
 
     def setup(self, ocp: MultipleShootingOCP) -> None:
         """Load (or generate and build) the solver for ``ocp`` and set its weights and bounds."""

@@ -4,6 +4,8 @@ multipliers mapped to the sparse form pass the session's KKT verification."""
 from __future__ import annotations
 
 import dataclasses
+import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -71,6 +73,32 @@ def test_acados_lq_equals_clarabel_on_a_generic_lq(seed):
     for res, ref in zip(results, refs):
         assert_same(res, ref)
         assert res.z is not None and np.abs(res.z).max() > 1e-3  # rows active
+
+
+@pytest.mark.parametrize("N", [8, 10])
+def test_the_partially_condensed_qp_gives_the_uncondensed_answer(N):
+    """The default solver condenses blocks of three stages (``build.cond_N``: 3 of 8, 4 of
+    10, the last block shorter); acados expands its answer to every stage. It equals the
+    answer of a solver without condensing (cond_N = N, acados' own default) in the primal
+    and in every multiplier, and both equal Clarabel."""
+    from solvers.acados.lq_backend import AcadosLQBackend
+
+    lq = constrained_lq(0, N=N)
+    ref = reference(lq)
+    answers = []
+    for cond_N in (None, N):
+        backend = lambda name, profile, limit, c=cond_N: AcadosLQBackend(name, profile, limit, cond_N=c)
+        with Session("acados/hpipm", backend, get_profile("mid"), None) as s:
+            res = s.solve(lq)
+        generated = json.loads((Path(res.extra["build"]["path"]) / "acados_ocp.json").read_text())
+        assert generated["solver_options"]["qp_solver_cond_N"] == (-(-N // 3) if cond_N is None else N)
+        assert_same(res, ref)
+        answers.append(res)
+    condensed, full = answers
+    for field in ("x", "y", "z", "z_box"):
+        a, b = getattr(condensed, field), getattr(full, field)
+        np.testing.assert_allclose(a, b, atol=1e-5 * max(1.0, float(np.abs(b).max())), err_msg=field)
+    assert np.abs(condensed.z).max() > 1e-3 and np.abs(condensed.z_box).max() > 1e-3  # rows and bounds active
 
 
 def test_prepare_builds_before_the_first_solve_which_reports_the_build():
