@@ -28,9 +28,9 @@ judges it with the same residuals as every QP backend on the sparse QP it compil
 the clock has stopped. Move blocking is refused (it couples stages). Tolerances as for
 ``hpipm`` (``solvers.backends.hpipm_ocp.hpipm_options``): the residuals a decade and the
 complementarity low enough for the session's summed duality gap (``_set_options``).
-HPIPM runs in its SPEED mode; a QP it stops on at "minimum step length" or NaN is solved
-again by a second solver generated in ``FALLBACK_MODE`` (ROBUST), both attempts counted
-(``AcadosLQBackend._solve_again``).
+HPIPM runs in its SPEED mode on the partially condensed QP; a QP it stops on at "minimum
+step length" or NaN is solved again by a second solver generated as ``FALLBACK`` says
+(ROBUST mode, no condensing), both attempts counted (``AcadosLQBackend._solve_again``).
 """
 from __future__ import annotations
 
@@ -51,9 +51,13 @@ __all__ = ["AcadosLQBackend"]
 #: HPIPM's return codes (hpipm_common.h)
 _QP_STATUS = {0: ("success", Status.OPTIMAL), 1: ("maximum iterations reached", Status.MAX_ITER),
               2: ("minimum step length", Status.INACCURATE), 3: ("NaN in the computations", Status.ERROR)}
-#: HPIPM's failures that are solved again by a solver generated in ``FALLBACK_MODE``
+#: HPIPM's failures that are solved again by the ``FALLBACK`` solver
 _RETRY = (2, 3)
-FALLBACK_MODE = "ROBUST"
+#: the second solver's generation: ROBUST mode (not BALANCE: on ``tests``' large-cost LQ at
+#: the "high" profile BALANCE fails too) on the uncondensed QP (condensed, ROBUST failed 36
+#: of the step QPs of ``sqp/acados/hpipm`` on the first 60 steps of t5.2-spiral, which SPEED
+#: had failed too; uncondensed, none)
+FALLBACK = {"hpipm_mode": "ROBUST", "condense": False}
 # LQData fields whose values are set once per structure (the rest change every solve)
 _DATA = ("Q", "R", "u_lb", "u_ub", "x_lb", "x_ub", "C", "D", "d", "rho", "rho_quad")
 
@@ -61,25 +65,28 @@ _DATA = ("Q", "R", "u_lb", "u_ub", "x_lb", "x_ub", "C", "D", "d", "rho", "rho_qu
 class AcadosLQBackend(Backend):
     """acados (SQP_RTI on a linear model: one HPIPM QP) for LQ problems (module docstring).
 
-    ``hpipm_mode`` (SPEED, BALANCE, ROBUST) and ``cond_N`` (default ``build.cond_N``) are part
-    of the generated solver. The default mode is SPEED: on the LMPC (t5.1-eight, N = 50, 140 steps) it took 7 iterations
-    a step (median) against 16 in BALANCE or ROBUST, every answer verified at the default,
-    "mid" and "high" profiles. A QP it fails is solved again in ``FALLBACK_MODE``
-    (:meth:`_solve_again`)."""
+    ``hpipm_mode`` (SPEED, BALANCE, ROBUST) and the condensing (``condense``: HPIPM on
+    ``cond_N`` stages, default ``build.cond_N``; else on all N) are part of the generated
+    solver. The default mode is SPEED: on the LMPC (t5.1-eight, N = 50, 140 steps) it took
+    7 iterations a step (median) against 16 in BALANCE or ROBUST, every answer verified at
+    the default, "mid" and "high" profiles. With ``fallback``, a QP it fails is solved again
+    by a solver generated as ``FALLBACK`` says (:meth:`_solve_again`)."""
 
     accepts = "lq"
 
     def __init__(self, name: str, profile: Profile, time_limit: float | None = None, *,
-                 hpipm_mode: str = "SPEED", cond_N: int | None = None) -> None:
+                 hpipm_mode: str = "SPEED", cond_N: int | None = None, condense: bool = True,
+                 fallback: bool = True) -> None:
         super().__init__(name, profile, time_limit)
-        self.hpipm_mode, self.cond_N = hpipm_mode.upper(), cond_N
+        self.hpipm_mode, self.cond_N, self.condense, self.has_fallback = hpipm_mode.upper(), cond_N, condense, fallback
+        self._stages = 0  # the stages of the QP HPIPM solves (cond_N of the built solver)
         self.build: Build | None = None
         self._lq: Any = None
         self._form: _Form | None = None
         self._h: Handle | None = None
         self._dyn: tuple | None = None
         self._built_unreported = False
-        self._fallback: AcadosLQBackend | None = None  # the FALLBACK_MODE solver (prepare or first use)
+        self._fallback: AcadosLQBackend | None = None  # the FALLBACK solver (prepare or first use)
 
     # ------------------------------------------------------------------ structure and data
     def _prepare(self, lq: Any) -> str:
@@ -93,7 +100,8 @@ class AcadosLQBackend(Backend):
             return "vectors"
         if not same_struct:
             form = _Form(lq)
-            st = form.structure(self.hpipm_mode, self.cond_N)
+            st = form.structure(self.hpipm_mode, self.cond_N if self.condense else lq.N)
+            self._stages = st["cond_N"]
             solver, self.build = build.solver(st, lambda name: _acados_ocp(name, form, st),
                                               lambda name: _model_functions(name, form))
             self._solver, self._h, self._form, self._dyn = solver, Handle(solver), form, None
@@ -228,10 +236,10 @@ class AcadosLQBackend(Backend):
     # ------------------------------------------------------------------ solve
     def prepare(self, problem: Any) -> None:
         """Generate and build (or load from the cache) the solver for this LQData's layout
-        now, and the ``FALLBACK_MODE`` one, so that no build falls in a solve."""
+        now, and the ``FALLBACK`` one, so that no build falls in a solve."""
         if isinstance(problem, _lq_module().LQData) and problem.blocks is None:
             self._built_unreported = self._prepare(problem) == "setup"
-            if self.hpipm_mode != FALLBACK_MODE:
+            if self.has_fallback:
                 self._fallback_solver().prepare(problem)
 
     def solve(self, problem: Any, warm: WarmStart | None) -> RawSolution:
@@ -257,9 +265,9 @@ class AcadosLQBackend(Backend):
         if (how == "setup" or self._built_unreported) and self.build is not None:
             extra["build"] = dict(self.build.__dict__)  # the first solve reports a build done in prepare
         self._built_unreported = False
-        if qp_status in _RETRY and self.hpipm_mode != FALLBACK_MODE:
-            return self._solve_again(problem, warm, f"{self.hpipm_mode}: {text} after {qp_iter} iterations",
-                                     qp_iter, setup_time, solve_time, extra)
+        if qp_status in _RETRY and self.has_fallback:
+            failed = f"{self.hpipm_mode} on {self._stages} of {problem.N} stages: {text} after {qp_iter} iterations"
+            return self._solve_again(problem, warm, failed, qp_iter, setup_time, solve_time, extra)
         out = RawSolution(status, iterations=qp_iter, setup_time=setup_time, solve_time=solve_time,
                           message=text, extra=extra)
         if status not in (Status.ERROR, Status.INFEASIBLE):
@@ -270,15 +278,14 @@ class AcadosLQBackend(Backend):
 
     def _solve_again(self, problem: Any, warm: WarmStart | None, failed: str, iters: int,
                      setup_time: float, solve_time: float, extra: dict) -> RawSolution:
-        """The answer of a second solver, generated in ``FALLBACK_MODE`` (in :meth:`prepare`,
+        """The answer of a second solver, generated as ``FALLBACK`` says (in :meth:`prepare`,
         else on first use; cached on disk like any other), to a QP this one failed. Both
         attempts' iterations and times are counted, and ``extra["fallback"]`` says what
         failed. Measured on the step QPs of ``sqp/acados/hpipm`` from t5.2-spiral's far start
         (N = 50, asked for 1e-7), first 60 steps: SPEED alone failed a step QP in 39 of them,
         ending their SQP solves; with the fallback, ROBUST solved all 197 QPs SPEED failed
         and 9 steps stayed unverified, all at the SQP's iteration limit (``sqp/hpipm``: 11,
-        ``sqp/clarabel``: 5). ROBUST, not BALANCE: on ``tests``' large-cost LQ at the "high"
-        profile BALANCE fails too. Switching the built solver's mode at run time
+        ``sqp/clarabel``: 5); both solvers uncondensed then. Switching the built solver's mode at run time
         (``qp_hpipm_mode``) is not the same: after a failed SPEED solve it failed again on a
         QP that a generated BALANCE or ROBUST solver solves."""
         out = self._fallback_solver().solve(problem, warm)
@@ -290,10 +297,9 @@ class AcadosLQBackend(Backend):
         return out
 
     def _fallback_solver(self) -> AcadosLQBackend:
-        """The ``FALLBACK_MODE`` backend beside this one (made on first use)."""
+        """The ``FALLBACK`` backend beside this one (made on first use)."""
         if self._fallback is None:
-            self._fallback = AcadosLQBackend(self.name, self.profile, self.time_limit,
-                                             hpipm_mode=FALLBACK_MODE, cond_N=self.cond_N)
+            self._fallback = AcadosLQBackend(self.name, self.profile, self.time_limit, fallback=False, **FALLBACK)
         return self._fallback
 
     def _unpack(self, lq: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:

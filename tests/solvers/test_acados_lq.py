@@ -106,14 +106,14 @@ def test_prepare_builds_before_the_first_solve_which_reports_the_build():
     it, so the build counts as setup, not as step 0); the first solve then only sets
     values, says so, still carries the build's record, and equals Clarabel. The fallback
     mode's solver is made in prepare too, so that no build falls in a step."""
-    from solvers.acados.lq_backend import FALLBACK_MODE
+    from solvers.acados.lq_backend import FALLBACK
 
     lq = constrained_lq(0)
     lq2 = dataclasses.replace(lq, Q=2.0 * lq.Q)  # the step's data differ from the prepared
     with session() as s:
         assert s.prepare(lq) >= 0.0
         fallback = s._backend._fallback
-        assert fallback is not None and fallback.hpipm_mode == FALLBACK_MODE and fallback.build is not None
+        assert fallback is not None and fallback.hpipm_mode == FALLBACK["hpipm_mode"] and fallback.build is not None
         assert fallback.build.key != s._backend.build.key
         res = s.solve(lq2)
         again = s.solve(lq2)
@@ -292,8 +292,9 @@ def test_a_declaration_the_rows_broke_is_an_error_with_its_reason():
 def test_a_qp_hpipm_fails_in_speed_mode_is_solved_again_by_a_robust_mode_solver(monkeypatch):
     """HPIPM in its SPEED mode (the default build) stops at "minimum step length" on this
     LQ problem (a large linear cost, asked for 1e-6): the backend solves it again with a
-    solver generated in ``FALLBACK_MODE``, whose answer equals Clarabel's; both attempts'
-    iterations are counted and the first one's failure is recorded."""
+    solver generated as ``FALLBACK`` says (ROBUST, uncondensed), whose answer equals
+    Clarabel's; both attempts' iterations are counted and the first one's failure is
+    recorded."""
     import solvers.acados.lq_backend as lq_backend
 
     base = constrained_lq(6)
@@ -301,8 +302,9 @@ def test_a_qp_hpipm_fails_in_speed_mode_is_solved_again_by_a_robust_mode_solver(
     ref = reference(lq)
     with session() as s:
         res = s.solve(lq)
-        assert s._backend._fallback.hpipm_mode == lq_backend.FALLBACK_MODE != "SPEED"
-    assert res.extra["fallback"].startswith("SPEED: minimum step length after ")
+        fallback = s._backend._fallback
+        assert (fallback.hpipm_mode, fallback._stages) == ("ROBUST", lq.N) and s._backend._stages == 3
+    assert res.extra["fallback"].startswith("SPEED on 3 of 8 stages: minimum step length after ")
     first = int(res.extra["fallback"].split("after ")[1].split()[0])
     assert res.iterations > first > 0  # both attempts counted
     assert_same(res, ref)
