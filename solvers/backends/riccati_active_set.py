@@ -215,9 +215,7 @@ class _DualActiveSet:
 
     The method keeps mu feasible and lowers Phi: each iteration minimises the quadratic
     model of Phi over the free rows (the others at 0 or at their cap rho), steps towards
-    that minimiser up to the first row that reaches 0, its kink rho or its cap (or, where
-    that lowers Phi more, along the step projected on mu >= 0, dropping every row it sends
-    to 0 at once: ``_projected``), and when the
+    that minimiser up to the first row that reaches 0, its kink rho or its cap, and when the
     model's minimiser is reached frees the rows with v > eps (all at once, or the most
     violated one alone after a step blocked at once by a row just freed: then the step is
     a descent step, Goldfarb and Idnani's lemma) and releases capped rows with v < -eps.
@@ -269,12 +267,6 @@ class _DualActiveSet:
                 if blk >= 0 and t == 0.0 and fresh[F[blk]] and fresh.sum() > 1:
                     single = self._one_fresh(free, fresh, v)  # freeing them together failed
                     continue
-                if blk >= 0 and kind == "zero" and not null:
-                    dropped = self._projected(F, mu, d, t, M, b, over)
-                    if dropped is not None:
-                        free[dropped] = over[dropped] = False
-                        fresh[:] = False
-                        continue
                 mu[F] += t * d
                 if blk >= 0:
                     i = F[blk]
@@ -308,30 +300,6 @@ class _DualActiveSet:
             free |= viol | release
             cap &= ~release
         return f"active set: no convergence in {MAX_ITER} iterations"
-
-    def _projected(self, F: np.ndarray, mu: np.ndarray, d: np.ndarray, t: float, M: np.ndarray,
-                   b: np.ndarray, over: np.ndarray) -> np.ndarray | None:
-        """A step along d projected on mu >= 0 (step lengths 1, 1/2, 1/4, 1/8 above the ratio
-        test's t), taken when it lowers the dual below the ratio test's point: every row it
-        sends below 0 leaves at once, where the ratio test drops one per iteration. Only
-        within the soft rows' present penalty pieces (no row crossing its kink or cap),
-        where the model 1/2 m'Mm - b'm is Phi up to a constant, so the comparison is exact.
-        Sets mu[F] and returns the rows that left, or None (the step is not taken)."""
-        muF = mu[F]
-        soft = self.rows.soft[F]
-        rho = self.rows.rho[F]
-        model = lambda m: 0.5 * m @ (M @ m) - b @ m
-        best = model(muF + t * d)
-        for alpha in (1.0, 0.5, 0.25, 0.125):
-            if alpha <= t:
-                return None
-            trial = np.maximum(muF + alpha * d, 0.0)
-            if soft.any() and np.any(soft & np.where(over[F], trial < rho, trial > rho)):
-                continue
-            if model(trial) < best - 1e-12 * max(1.0, abs(best)):
-                mu[F] = trial
-                return F[trial == 0.0]
-        return None
 
     @staticmethod
     def _one_fresh(free: np.ndarray, fresh: np.ndarray, v: np.ndarray) -> bool:

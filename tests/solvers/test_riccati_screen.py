@@ -189,33 +189,6 @@ def test_generic_constrained_lq_equals_clarabel(seed, rho_quad):
             assert_same(res, reference(lq), atol=1e-6)
 
 
-@pytest.mark.parametrize("seed, factor", [(0, 0.05), (5, 0.2), (7, 0.2)])
-def test_a_projected_step_drops_several_rows_at_once_and_lands_on_the_same_answer(seed, factor, monkeypatch):
-    """The active set's projected step (``_DualActiveSet._projected``) drops two or more
-    rows in one iteration on these problems; the answer equals Clarabel, and the method
-    without the projected step (the ratio test alone, one row per iteration)."""
-    lq = constrained_lq(seed, factor=factor)
-    ref = reference(lq)
-    real, dropped = active_set._DualActiveSet._projected, []
-
-    def spy(self, *args):
-        out = real(self, *args)
-        dropped.append(0 if out is None else len(out))
-        return out
-
-    answers = []
-    for projected in (spy, lambda self, *args: None):
-        monkeypatch.setattr(active_set._DualActiveSet, "_projected", projected)
-        with session(RiccatiScreenBackend, "riccati+piqp", "mid") as s:
-            res = s.solve(lq)
-        assert res.extra["path"] == "active_set", res.extra.get("reason")
-        assert_same(res, ref, atol=1e-6)
-        answers.append(res)
-    assert max(dropped) >= 2
-    with_projection, ratio_only = answers
-    np.testing.assert_allclose(with_projection.z, ratio_only.z, atol=1e-6 * max(1.0, np.abs(ratio_only.z).max()))
-
-
 def test_soft_rows_beyond_their_bound():
     """A start beyond a soft state bound: the slack is positive, the row's multiplier is
     rho + rho_quad * slack, and the answer equals Clarabel."""
