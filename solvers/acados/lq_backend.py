@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from ..backends import Backend, RawSolution, WarmStart, _lq_module
+from ..backends import Backend, RawSolution, WarmStart
 from ..backends.options import gap_tolerances
 from ..types import Profile, Status
 from . import build
@@ -78,7 +78,8 @@ class AcadosLQBackend(Backend):
                  hpipm_mode: str = "SPEED", cond_N: int | None = None, condense: bool = True,
                  fallback: bool = True) -> None:
         super().__init__(name, profile, time_limit)
-        self.hpipm_mode, self.cond_N, self.condense, self.has_fallback = hpipm_mode.upper(), cond_N, condense, fallback
+        self.hpipm_mode, self.cond_N = hpipm_mode.upper(), cond_N
+        self.condense, self.has_fallback = condense, fallback
         self._stages = 0  # the stages of the QP HPIPM solves (cond_N of the built solver)
         self.build: Build | None = None
         self._lq: Any = None
@@ -237,7 +238,7 @@ class AcadosLQBackend(Backend):
     def prepare(self, problem: Any) -> None:
         """Generate and build (or load from the cache) the solver for this LQData's layout
         now, and the ``FALLBACK`` one, so that no build falls in a solve."""
-        if isinstance(problem, _lq_module().LQData) and problem.blocks is None:
+        if problem.blocks is None:  # (a session hands LQ backends LQData only)
             self._built_unreported = self._prepare(problem) == "setup"
             if self.has_fallback:
                 self._fallback_solver().prepare(problem)
