@@ -52,8 +52,8 @@ from ..nlp.codegen import cpu_model, file_lock
 from . import install
 from .stage_calls import StageCalls
 
-__all__ = ["Build", "CFLAGS", "COMP_FLOOR", "COND_BLOCK", "INF", "Handle", "StageBuffers", "cond_N", "solver",
-           "solver_key", "solvers_dir", "template"]
+__all__ = ["Build", "CFLAGS", "COMP_FLOOR", "COND_BLOCK", "INF", "Handle", "StageBuffers", "check_cond_N",
+           "cond_N", "solver", "solver_key", "solvers_dir", "template"]
 
 #: flags of the generated C (-O1: as solvers.nlp.codegen, measured there; the solver's own
 #: work is in the prebuilt libacados/libhpipm/libblasfeo)
@@ -81,8 +81,22 @@ _MANIFEST = "cablebench-build.json"
 
 
 def cond_N(N: int, given: int | None = None) -> int:
-    """HPIPM's partial-condensing horizon: ``given``, else ceil(N / COND_BLOCK)."""
-    return int(given) if given else max(1, -(-N // COND_BLOCK))
+    """HPIPM's partial-condensing horizon: ``given`` (checked, :func:`check_cond_N`), else
+    ceil(N / COND_BLOCK)."""
+    return max(1, -(-N // COND_BLOCK)) if given is None else check_cond_N(given, N)
+
+
+def check_cond_N(given: Any, N: int | None = None) -> int:
+    """``given`` as a condensing horizon: an integer from 1 to N (N: no condensing; any
+    N when None, a check before the horizon is known). ValueError otherwise: acados takes
+    more stages than N without a word (cond_N = 100 at N = 50 built and solved), so a run's
+    record would name a condensing its solver cannot have."""
+    if isinstance(given, bool) or not isinstance(given, (int, np.integer)) or given < 1 or \
+            (N is not None and given > N):
+        upto = "the horizon N" if N is None else f"the horizon N = {N}"
+        raise ValueError(f"cond_N (HPIPM's partial-condensing horizon, in stages) must be an integer from 1 "
+                         f"to {upto} (N: no condensing), got {given!r}")
+    return int(given)
 
 
 @dataclass

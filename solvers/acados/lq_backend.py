@@ -78,6 +78,8 @@ class AcadosLQBackend(Backend):
                  hpipm_mode: str = "SPEED", cond_N: int | None = None, condense: bool = True,
                  fallback: bool = True) -> None:
         super().__init__(name, profile, time_limit)
+        if cond_N is not None:
+            build.check_cond_N(cond_N)  # (and against N when the structure is known)
         self.hpipm_mode, self.cond_N = hpipm_mode.upper(), cond_N
         self.condense, self.has_fallback = condense, fallback
         self._stages = 0  # the stages of the QP HPIPM solves (cond_N of the built solver)

@@ -145,8 +145,8 @@ class AcadosNLPBackend:
         self.max_iter = int(max_iter) if max_iter is not None else None
         opts = dict(solver_options or {})
         self.cond_N = opts.pop("cond_N", None)
-        if self.cond_N is not None and (int(self.cond_N) != self.cond_N or self.cond_N < 1):
-            raise ValueError(f"cond_N must be a positive integer, got {self.cond_N!r}")
+        if self.cond_N is not None:
+            build.check_cond_N(self.cond_N)  # (and against N in structure)
         self.extra = _check_options(self.kind, opts)
         self.tol = profile_tol(profile)
         self.build: Build | None = None

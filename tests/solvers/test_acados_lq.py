@@ -101,6 +101,22 @@ def test_the_partially_condensed_qp_gives_the_uncondensed_answer(N):
     assert np.abs(condensed.z).max() > 1e-3 and np.abs(condensed.z_box).max() > 1e-3  # rows and bounds active
 
 
+def test_a_condensing_horizon_outside_1_to_N_is_refused():
+    """cond_N 0 or not an integer: refused by the constructor; over N (which acados would
+    build without a word): the solve's recorded error names N, nothing raised."""
+    from solvers.acados.lq_backend import AcadosLQBackend
+
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="cond_N .*must be an integer from 1"):
+            AcadosLQBackend("acados/hpipm", get_profile("mid"), cond_N=bad)
+    lq = constrained_lq(0, N=8)
+    backend = lambda name, profile, limit: AcadosLQBackend(name, profile, limit, cond_N=9)
+    with Session("acados/hpipm", backend, get_profile("mid"), None) as s:
+        res = s.solve(lq)
+    assert res.status is Status.ERROR and not res.success()
+    assert "horizon N = 8" in res.message and "got 9" in res.message, res.message
+
+
 def test_prepare_builds_before_the_first_solve_which_reports_the_build():
     """Session.prepare makes the generated solver for an LQ layout (the LMPC's setup calls
     it, so the build counts as setup, not as step 0); the first solve then only sets

@@ -129,3 +129,9 @@ def test_statuses_and_refusals(model):
         AcadosNLPBackend("acados/sqp", profile, hessian="exact")
     with pytest.raises(ValueError, match="unknown acados NLP backend"):
         AcadosNLPBackend("acados/ipm", profile)
+    for bad in (0, 2.5, "3", True):  # the condensing horizon: an integer from 1 to N
+        with pytest.raises(ValueError, match="cond_N .*must be an integer from 1"):
+            AcadosNLPBackend("acados/sqp_rti", profile, solver_options={"cond_N": bad})
+    with pytest.raises(ValueError, match=f"horizon N = {ocp.N} .*got {ocp.N + 1}"):  # acados would take it
+        AcadosNLPBackend("acados/sqp_rti", profile, solver_options={"cond_N": ocp.N + 1}).structure(ocp)
+    assert AcadosNLPBackend("acados/sqp", profile, solver_options={"cond_N": ocp.N}).structure(ocp)["cond_N"] == ocp.N
