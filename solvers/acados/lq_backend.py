@@ -65,12 +65,14 @@ _DATA = ("Q", "R", "u_lb", "u_ub", "x_lb", "x_ub", "C", "D", "d", "rho", "rho_qu
 class AcadosLQBackend(Backend):
     """acados (SQP_RTI on a linear model: one HPIPM QP) for LQ problems (module docstring).
 
-    ``hpipm_mode`` (SPEED, BALANCE, ROBUST) and the condensing (``condense``: HPIPM on
+    ``hpipm_mode`` (SPEED, SPEED_ABS, BALANCE, ROBUST) and the condensing (``condense``: HPIPM on
     ``cond_N`` stages, default ``build.cond_N``; else on all N) are part of the generated
     solver. The default mode is SPEED: on the LMPC (t5.1-eight, N = 50, 140 steps) it took
     7 iterations a step (median) against 16 in BALANCE or ROBUST, every answer verified at
-    the default, "mid" and "high" profiles. With ``fallback``, a QP it fails is solved again
-    by a solver generated as ``FALLBACK`` says (:meth:`_solve_again`)."""
+    the default, "mid" and "high" profiles. SPEED_ABS (HPIPM's absolute formulation) took
+    17 iterations and 1.55x SPEED's solve time, paired on the same 150 states, and the suite
+    verified none of its answers (BALANCE: 2.2x, all verified). With ``fallback``, a QP it
+    fails is solved again by a solver generated as ``FALLBACK`` says (:meth:`_solve_again`)."""
 
     accepts = "lq"
 
