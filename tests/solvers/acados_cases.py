@@ -67,31 +67,3 @@ def child_build(root: str) -> None:
 
 if __name__ == "__main__":
     child_build(sys.argv[1])
-
-
-def constrained_lq(seed: int, N: int = 8, nx: int = 5, nu: int = 2):
-    """A random time-varying LQ problem whose input bounds, hard state bounds, soft state
-    bound and general rows cut its unconstrained optimum: rows 0-2 one-sided (row 1 soft,
-    row 1 missing at stage 3), rows 3 and 4 each other's negation (one two-sided row)."""
-    import dataclasses
-
-    from lq_cases import random_lq
-    from solvers.lq import solve_riccati
-
-    rng = np.random.default_rng(seed)
-    lq = random_lq(rng, N, nx, nu)
-    _, U0, _ = solve_riccati(lq)
-    Uf = 0.5 * U0
-    Xf = lq.rollout(Uf)
-    ub = 1.01 * np.abs(Uf).max()
-    xb = np.full(nx, np.inf)
-    xb[0] = 1.01 * np.abs(Xf[1:, 0]).max()
-    xb[1] = 0.5 * np.abs(Xf[1:, 1]).max()  # soft: violated by the unconstrained plan
-    C, D = rng.standard_normal((3, nx)), rng.standard_normal((3, nu))
-    C, D = np.vstack([C, C[:1], -C[:1]]), np.vstack([D, D[:1], -D[:1]])
-    d = np.einsum("ij,kj->ki", C, Xf[:-1]) + np.einsum("ij,kj->ki", D, Uf)
-    d = np.vstack([d.max(axis=0) + 0.01] * N)
-    d[3, 1] = np.inf
-    return dataclasses.replace(lq, u_lb=-ub, u_ub=ub, x_lb=-xb, x_ub=xb, C=C, D=D, d=d,
-                               soft_x=np.array([False, True, False, False, False]),
-                               soft_cd=np.array([False, True, False, False, False]), rho=50.0, rho_quad=0.5)

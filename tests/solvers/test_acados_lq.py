@@ -10,14 +10,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from acados_cases import INST, SKIP_REASON, constrained_lq
+from acados_cases import INST, SKIP_REASON
 from problems.lq_tracking import LQTracking
 from problems.scenarios import get_scenario
 from solvers.backends import Session
 from solvers.backends.clarabel_native import ClarabelBackend
 from solvers.types import Status, get_profile
 
+import lq_cases
+
 pytestmark = pytest.mark.skipif(INST is None, reason=SKIP_REASON)
+
+
+def constrained_lq(seed: int, N: int = 8):
+    """``lq_cases.constrained_lq`` with every kind of row acados maps: a soft state bound and a
+    two-sided row beside the hard, one-sided, soft and missing ones."""
+    return lq_cases.constrained_lq(seed, N, soft_state=True, two_sided=True)
 
 
 def session(profile: str = "mid") -> Session:

@@ -13,10 +13,10 @@ from problems.scenarios import get_scenario
 from solvers.backends import Session
 from solvers.backends.clarabel_native import ClarabelBackend
 from solvers.backends.hpipm_ocp import HpipmOcpBackend, structure
-from solvers.lq import LQData, solve_riccati
+from solvers.lq import LQData
 from solvers.types import Status, get_profile
 
-from lq_cases import random_lq
+from lq_cases import constrained_lq
 
 
 def session(factory, name, profile):
@@ -57,25 +57,6 @@ def test_structured_hpipm_equals_clarabel_on_the_lmpc_qp(lmpc_lq):
         res = s.solve(lq)
     assert_same(res, ref, atol=1e-4)
     np.testing.assert_allclose(res.extra["U"], U, atol=1e-3)
-
-
-def constrained_lq(seed: int, N: int = 8, nx: int = 5, nu: int = 2) -> LQData:
-    """A random time-varying LQ problem whose input bounds, hard state bounds and (partly
-    soft) general rows cut its unconstrained optimum; one row is missing at one stage."""
-    rng = np.random.default_rng(seed)
-    lq = random_lq(rng, N, nx, nu)
-    _, U0, _ = solve_riccati(lq)
-    Uf = 0.5 * U0
-    Xf = lq.rollout(Uf)
-    ub = 1.01 * np.abs(Uf).max()
-    xb = np.full(nx, np.inf)
-    xb[0] = 1.01 * np.abs(Xf[1:, 0]).max()
-    C, D = rng.standard_normal((3, nx)), rng.standard_normal((3, nu))
-    d = np.einsum("ij,kj->ki", C, Xf[:-1]) + np.einsum("ij,kj->ki", D, Uf)
-    d = np.vstack([d.max(axis=0) + 0.01] * N)
-    d[3, 1] = np.inf
-    return dataclasses.replace(lq, u_lb=-ub, u_ub=ub, x_lb=-xb, x_ub=xb, C=C, D=D, d=d,
-                               soft_cd=np.array([False, True, False]), rho=50.0, rho_quad=0.5)
 
 
 @pytest.mark.parametrize("seed", [0, 1])
