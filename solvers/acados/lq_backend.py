@@ -289,8 +289,9 @@ class AcadosLQBackend(Backend):
         failed. Measured on the step QPs of ``sqp/acados/hpipm`` from t5.2-spiral's far start
         (N = 50, asked for 1e-7), first 60 steps: SPEED alone failed a step QP in 39 of them,
         ending their SQP solves; with the fallback, ROBUST solved all 197 QPs SPEED failed
-        and 9 steps stayed unverified, all at the SQP's iteration limit (``sqp/hpipm``: 11,
-        ``sqp/clarabel``: 5); both solvers uncondensed then. Switching the built solver's
+        and 9 steps stayed unverified, all at the SQP's iteration limit; both solvers
+        uncondensed then. With SPEED condensed (session 17): 10, against 5 for
+        ``sqp/hpipm`` and ``sqp/clarabel``, all at the SQP's iteration limit. Switching the built solver's
         mode at run time (``qp_hpipm_mode``) is not the same: after a failed SPEED solve it
         failed again on a QP that a generated BALANCE or ROBUST solver solves."""
         out = self._fallback_solver().solve(problem, warm)
