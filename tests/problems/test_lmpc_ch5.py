@@ -91,8 +91,9 @@ def test_three_quad_lmpc_from_the_origin_stays_where_its_model_holds():
     Judged on the rigid-link plant. The thesis' LMPC (``cable_tension=False``) knows no cable
     tension, and on the taut-cable domain its plan slackens cable 1 at step 2 (measured: 8 of
     40 steps below zero, down to -0.65 N), which ends the run there; with
-    Table 5.2's taut-cable rows (relinearised along the plan) every tension stays positive and
-    the same run completes on the taut-cable domain."""
+    Table 5.2's taut-cable rows (relinearised along the plan), the scenario's LMPC since
+    session 17, every tension stays positive and the same run completes on the taut-cable
+    domain."""
     thesis = {"cable_tension": False}
     inst, ctl, trace, err = _three_quad_lmpc(True, 40, **thesis)
     m = run_metrics(inst, trace)
@@ -109,18 +110,17 @@ def test_three_quad_lmpc_from_the_origin_stays_where_its_model_holds():
     assert tensions[:, 0].min() < 0  # the reason the taut-cable domain ends it
     *_, taut, _ = _three_quad_lmpc(True, 40, domain=Domain(), **thesis)
     assert taut.status == "diverged" and "cable 1 slack" in taut.message
-    taut_rows = {"cable_tension": True, "tension_rows": "plan", "tension_floor": 0.3}  # Table 5.2's
-    *_, kept, _ = _three_quad_lmpc(True, 40, domain=Domain(), **taut_rows)
+    *_, kept, _ = _three_quad_lmpc(True, 40, domain=Domain())  # the scenario's: Table 5.2's rows
     assert kept.status == "completed", kept.message
     tensions = np.array([inst.system.tensions(x, u) for x, u in zip(kept.x, kept.u_applied)])
     assert tensions.min() > 0
 
 
 def test_table_52_scenarios_give_the_lmpc_its_taut_cable_rows():
-    """Scenario.controller_options: Table 5.2 (and its -nominal variants) sets the LMPC's
-    taut-cable rows; an option given to the controller overrides it; elsewhere the LMPC is the
-    thesis' (no rows)."""
-    for name in ("t5.2-spiral", "t5.2-eight-nominal"):
+    """Scenario.controller_options: Table 5.2 (and its -nominal variants) and the three-quad
+    scenario set the LMPC's taut-cable rows; an option given to the controller overrides it;
+    elsewhere the LMPC is the thesis' (no rows)."""
+    for name in ("t5.2-spiral", "t5.2-eight-nominal", "x5-three-spiral"):
         inst = get_scenario(name).build()
         ctl = make_controller("lmpc", inst, N=10)
         assert ctl.options["cable_tension"] and ctl.options["tension_rows"] == "plan"
