@@ -99,7 +99,7 @@ def _print_single(row: dict) -> None:
     quad's angle ranges on one line), and the thesis' numbers beside the RMSE."""
     import re
 
-    from bench.suites import scenarios
+    from bench.suites import controllers, scenarios
 
     angles: dict[str, list[str]] = {}
     lines = []
@@ -118,15 +118,29 @@ def _print_single(row: dict) -> None:
     for k, text in lines:
         print(f"  {k:<{width}}  {text}")
     sc = scenarios().get(row.get("scenario"))
-    thesis = (sc.thesis or {}).get(row.get("controller")) if sc else None
+    ctrl = row.get("controller")
+    # the thesis' row this run fills: its controller's, or the one it stands in for
+    # (Controller.table_stand_in: nmpc_rti in Table 5.2's nmpc row), as the report's tables
+    row_of = next((c for c, ctl in controllers().items() if getattr(ctl, "table_stand_in", None) == ctrl
+                   and c in (sc.thesis or {})), ctrl) if sc else ctrl
+    thesis = (sc.thesis or {}).get(row_of) if sc else None
     if thesis:
         ours = [row.get(f"rmse_{a}") for a in "xyz"]
         print(f"\n  Table {sc.table} RMSE (m)      x        y        z")
-        print("  thesis          " + "  ".join(_cell(v) for v in thesis))
+        print(f"  thesis{'' if row_of == ctrl else f' ({row_of})':<10}" + "  ".join(_cell(v) for v in thesis))
         print("  cablebench      " + "  ".join(_cell(v) for v in ours)
               + f"   ({row.get('n_steps')} of {row.get('n_steps_planned')} steps)")
     if row.get("message_full") and row.get("status") != "completed":
         print("\n" + str(row["message_full"]))
+
+
+def _axis(v) -> str:
+    """A sweep axis' value as the command line spells it (3, not 3.0)."""
+    try:
+        f = float(v)
+        return str(int(f)) if f.is_integer() else str(v)
+    except (TypeError, ValueError):
+        return str(v)
 
 
 def _failed_solves(r) -> bool:
@@ -147,19 +161,26 @@ def sweep_summary(df: "pd.DataFrame", store: Path, *, n_slowest: int = 5, n_fail
     n_fs = sum(_failed_solves(r) for _, r in df.iterrows())
     out = ["statuses: " + ", ".join(f"{s} {n}" + (f" ({n_fs} with failed solves)" if s == "completed" and n_fs else "")
                                     for s, n in sorted(counts.items(), key=lambda kv: (kv[0] != "completed", -kv[1])))]
-    name = lambda r: " ".join(str(r.get(k)) for k in ("scenario", "controller", "backend") if r.get(k))  # noqa: E731
+    # what tells runs apart: the three names, and any of the sweep's other axes that vary in it
+    varying = [k for k in ("settings", "horizon", "seed", "repeat") if k in df and df[k].nunique(dropna=False) > 1]
+    name = lambda r: " ".join([str(r.get(k)) for k in ("scenario", "controller", "backend") if r.get(k)]  # noqa: E731
+                              + [f"{k}={_axis(r.get(k))}" for k in varying])
     if "wall_time" in df and len(df) > 1:
         out.append("slowest runs:")
         for _, r in df.sort_values("wall_time", ascending=False, na_position="last").head(n_slowest).iterrows():
             wall = r.get("wall_time")
             if _human("wall_time", wall) is not None:
                 out.append(f"  {_duration(float(wall)):>10}  {name(r)} ({r.get('status')})")
-    bad = [r for _, r in df.iterrows() if r.get("status") != "completed" or _failed_solves(r)]
+    # runs that did not complete first (errors, timeouts, divergences), then completed runs
+    # with failed solves; the sweep's order within each
+    bad = [r for _, r in df.iterrows() if r.get("status") != "completed"] + \
+        [r for _, r in df.iterrows() if _failed_solves(r)]
     if bad:
         out.append(f"failing runs ({len(bad)}" + (f"; the first {n_failing}" if len(bad) > n_failing else "") + "):")
         for r in bad[:n_failing]:
+            msg = str(r.get("message") or "")
             what = (f"{int(float(r.get('n_failures')))} failed solves ({r.get('failure_statuses')})"
-                    if r.get("status") == "completed" else str(r.get("message") or "")[:100])
+                    if r.get("status") == "completed" else msg if len(msg) <= 100 else msg[:99] + "…")
             out.append(f"  {r.get('status'):<9} {name(r)}: {what}")
     out.append(f"full table: --verbose; report: cablebench report {store}")
     return "\n".join(out)

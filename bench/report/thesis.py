@@ -53,6 +53,20 @@ def table_run(df: "pd.DataFrame", scenario: str, controller: str) -> "tuple[pd.S
     return own, controller
 
 
+def run_label(r) -> str:
+    """A thesis-table run's backend, and its profile, seed and repeat where they are not the
+    defaults (a store of several profiles or seeds may hold no default run for a row: the
+    table says which one stands there, as a row beside another profile's is no like pair)."""
+    parts = [r.get("backend") or ""]
+    settings = r.get("settings")
+    if isinstance(settings, str) and settings and settings != "default":
+        parts.append(f"profile {settings}")
+    for k in ("seed", "repeat"):
+        if not _is_nan(r.get(k)) and _num0(r.get(k)) != 0:
+            parts.append(f"{k} {int(_num0(r.get(k)))}")
+    return ", ".join(p for p in parts if p)
+
+
 def _window_rmse(trace, n: int) -> float:
     """Mean over the axes of the payload RMSE over the first n samples of a trace."""
     err = trace["x"][:n, 0:6:2] - trace["x_ref"][:n, 0:6:2]
@@ -93,7 +107,7 @@ def thesis_tables(df: "pd.DataFrame", store: Store | None = None) -> tuple[str, 
                     n = int(_num0(r.get("n_steps")))
                     full = n >= int(round(sc.duration / sc.dt))
                     length = f"{n} ({n * sc.dt:g} of {sc.duration:g} s)"
-                    cells += [r.get("backend") or "", length + ("" if full else ", shortened"), r.get("status")]
+                    cells += [run_label(r), length + ("" if full else ", shortened"), r.get("status")]
                 else:
                     cells += ["not run", "", "", "", "", ""]
                 rows.append(cells)

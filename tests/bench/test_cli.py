@@ -41,6 +41,8 @@ def test_single_run_prints_metrics_and_thesis_values(tmp_path):
     r = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=180)
     assert r.returncode == 0, r.stderr
     assert "rmse_x" in r.stdout and "thesis" in r.stdout and "0.0260" in r.stdout
+    thesis_line = next(line for line in r.stdout.splitlines() if line.startswith("  thesis"))
+    assert thesis_line.split() == ["thesis", "0.0260", "0.0238", "0.0123"]  # its own row: no "(controller)"
     # only meaningful fields, in human units: no nan rows, no raw timestamps
     assert "nan" not in r.stdout.lower() and "e+09" not in r.stdout and " ms" in r.stdout
     assert "quad 1 angles" in r.stdout and "alpha1_min_deg" not in r.stdout
@@ -105,3 +107,35 @@ def test_sweep_summary_lists_failing_runs_with_their_message():
     assert "400 ms" in text
     assert "timeout   s nmpc casadi/ipopt: time limit of 10 s (CPU) reached" in text
     assert "4 failed solves (optimal_unverified:4)" in text and "cablebench report /x/store" in text
+    failing = lines[lines.index("failing runs (2):") + 1:-1]
+    assert failing[0].startswith("  timeout") and failing[1].startswith("  completed")  # unfinished first
+
+
+def test_sweep_summary_tells_runs_apart_by_the_axes_that_vary_and_marks_cut_messages():
+    from bench.cli import sweep_summary
+
+    row = {"scenario": "s", "controller": "lmpc", "backend": "piqp", "horizon": 50, "seed": 0,
+           "n_failures": 1, "failure_statuses": "optimal_unverified:1", "wall_time": 1.0}
+    long = "left the model's domain at step 2: " + "cable 1 slack " * 10
+    df = pd.DataFrame([{**row, "status": "completed", "settings": s, "repeat": k} for s in ("low", "high")
+                       for k in (0, 1)] + [{**row, "status": "diverged", "settings": "low", "repeat": 2,
+                                            "n_failures": 0, "message": long}])
+    lines = sweep_summary(df, Path("/x/store")).splitlines()
+    failing = lines[lines.index("failing runs (5):") + 1:-1]
+    assert failing[0] == "  diverged  s lmpc piqp settings=low repeat=2: " + long[:99] + "…"
+    assert len(set(failing)) == 5  # no two lines alike
+    assert "seed=" not in "".join(failing) and "horizon=" not in "".join(failing)  # (they do not vary)
+
+
+def test_a_single_stand_in_run_prints_the_thesis_row_it_fills(capsys):
+    """nmpc_rti stands in for Table 5.2's nmpc row (Controller.table_stand_in): a single run
+    of it prints that row's thesis RMSE, named; a controller with no row prints none."""
+    from bench.cli.run import _print_single
+
+    row = {"scenario": "t5.2-spiral", "controller": "nmpc_rti", "backend": "acados/sqp_rti",
+           "status": "completed", "rmse_x": 0.1, "rmse_y": 0.2, "rmse_z": 0.3, "n_steps": 20, "n_steps_planned": 1500}
+    _print_single(row)
+    thesis_line = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("  thesis"))
+    assert thesis_line.split() == ["thesis", "(nmpc)", "0.0052", "0.0032", "0.0015"]
+    _print_single({**row, "controller": "lqr"})
+    assert "thesis" not in capsys.readouterr().out

@@ -41,3 +41,15 @@ def test_a_window_ordering_that_does_not_hold_gives_its_measured_reason():
     text = _window_ordering(sc, canon, "disturbed", 20.0, 30.0, "5.2", orderings)
     assert "**does not hold**" in text and not orderings[0]["holds"]
     assert "Measured: lmpc beats nmpc in x (0.0006 vs 0.0008 m)" in text and "z (0.0187 vs 0.0209 m)" in text
+
+
+def test_a_thesis_row_names_a_run_that_is_not_of_the_default_profile_seed_or_repeat():
+    """A store that holds only "low"-profile runs of seed 1 for a row: the row's run is one of
+    them, and the table's backend cell says so; a default run's cell is its backend alone."""
+    from bench.report.thesis import run_label, thesis_tables
+
+    low = {**_row("lmpc", 1500, "completed", "riccati+piqp"), "settings": "low", "seed": 1, "repeat": 2}
+    assert run_label(low) == "riccati+piqp, profile low, seed 1, repeat 2"
+    assert run_label(_row("lmpc", 1500, "completed", "riccati+piqp")) == "riccati+piqp"
+    md, _ = thesis_tables(pd.DataFrame([{**low, "rmse_x": 0.3, "rmse_y": 0.3, "rmse_z": 0.1}]))
+    assert "| riccati+piqp, profile low, seed 1, repeat 2 |" in md
