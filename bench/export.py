@@ -316,8 +316,10 @@ def export(out: str | Path, *, run_dir: str | Path | None = None, scenario: str 
         atomic_write(out / fname, text)
     mdf = pd.DataFrame(manifest)
     atomic_write(out / "manifest.csv", lambda f: f.write(mdf.to_csv(index=False).encode()))
-    lines = [f"exported {len(manifest)} QPs from {len(chosen)} runs and {n_classes} problem classes to {out} "
-             f"({n_fallback} runs without online QPs contributed LQ tracking QPs of their trace)",
+    lines = [f"exported {len(manifest)} QPs from {len(chosen)} run{'s' * (len(chosen) != 1)} and {n_classes} "
+             f"problem class{'es' * (n_classes != 1)} to {out}"
+             + (f" ({n_fallback} of the runs solved no QP online: their QPs are the LQ tracking QPs along "
+                "their traces)" if n_fallback else ""),
              f"qpbenchmark test sets ({settings}): {out / 'cablebench_qp.py'} (sparse solvers), "
              f"{out / 'cablebench_qp_dense.py'} (every solver, dense matrices); run one with",
              f"  cd {out} && qpbenchmark cablebench_qp_dense.py --results-path results/cablebench_qp_dense.csv "
