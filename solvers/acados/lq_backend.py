@@ -65,14 +65,15 @@ _DATA = ("Q", "R", "u_lb", "u_ub", "x_lb", "x_ub", "C", "D", "d", "rho", "rho_qu
 class AcadosLQBackend(Backend):
     """acados (SQP_RTI on a linear model: one HPIPM QP) for LQ problems (module docstring).
 
-    ``hpipm_mode`` (SPEED, SPEED_ABS, BALANCE, ROBUST) and the condensing (``condense``: HPIPM on
-    ``cond_N`` stages, default ``build.cond_N``; else on all N) are part of the generated
-    solver. The default mode is SPEED: on the LMPC (t5.1-eight, N = 50, 140 steps) it took
-    7 iterations a step (median) against 16 in BALANCE or ROBUST, every answer verified at
-    the default, "mid" and "high" profiles. SPEED_ABS (HPIPM's absolute formulation) took
-    17 iterations and 1.55x SPEED's solve time, paired on the same 150 states, and the suite
-    verified none of its answers (BALANCE: 2.2x, all verified). With ``fallback``, a QP it
-    fails is solved again by a solver generated as ``FALLBACK`` says (:meth:`_solve_again`)."""
+    ``hpipm_mode`` (SPEED, SPEED_ABS, BALANCE, ROBUST) and the condensing (``condense``:
+    HPIPM on ``cond_N`` stages, default ``build.cond_N``; else on all N) are part of the
+    generated solver. The default mode is SPEED: on the LMPC (t5.1-eight, N = 50, 140
+    steps) it took 7 iterations a step (median) against 16 in BALANCE or ROBUST, every
+    answer verified at the default, "mid" and "high" profiles. SPEED_ABS (HPIPM's absolute
+    formulation) took 17 iterations and 1.55x SPEED's solve time, paired on the same 150
+    states, and the suite verified none of its answers (BALANCE: 2.2x, all verified). With
+    ``fallback``, a QP it fails is solved again by a solver generated as ``FALLBACK`` says
+    (:meth:`_solve_again`)."""
 
     accepts = "lq"
 
@@ -290,8 +291,8 @@ class AcadosLQBackend(Backend):
         (N = 50, asked for 1e-7), first 60 steps: SPEED alone failed a step QP in 39 of them,
         ending their SQP solves; with the fallback, ROBUST solved all 197 QPs SPEED failed
         and 9 steps stayed unverified, all at the SQP's iteration limit; both solvers
-        uncondensed then. With SPEED condensed (session 17): 10, against 5 for
-        ``sqp/hpipm`` and ``sqp/clarabel``, all at the SQP's iteration limit. Switching the built solver's
+        uncondensed then. With SPEED condensed (session 17): 10, against 5 for ``sqp/hpipm``
+        and ``sqp/clarabel``, all at the SQP's iteration limit. Switching the built solver's
         mode at run time (``qp_hpipm_mode``) is not the same: after a failed SPEED solve it
         failed again on a QP that a generated BALANCE or ROBUST solver solves."""
         out = self._fallback_solver().solve(problem, warm)
