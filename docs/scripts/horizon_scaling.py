@@ -1,11 +1,13 @@
 """LMPC solve time against the horizon: cold, warm, iterations and time per iteration.
 
-    python docs/scripts/horizon_scaling.py riccati+piqp,piqp [steps] [N1,N2,...]
+    python docs/scripts/horizon_scaling.py riccati+piqp,piqp [steps] [N1,N2,...] [cold repeats]
 
 For each backend and horizon (default 50,900) runs ``steps`` (default 12) closed-loop LMPC
-steps of t5.1-eight from its start with one BLAS thread and prints: the cold solve (step 0),
-the median warm solve (steps 1..), median iterations, the median of solve time / iterations,
-how many solves the suite verified, and the ratios between the last and the first horizon.
+steps of t5.1-eight from its start with one BLAS thread and prints: the cold solve (step 0:
+the median over ``cold repeats`` fresh controllers, default 3, since one sample of a few ms
+moves by 10 % between runs), the median warm solve (steps 1..), median iterations, the
+median of solve time / iterations, how many solves the suite verified, and the ratios
+between the last and the first horizon.
 """
 import dataclasses
 import os
@@ -20,21 +22,27 @@ from problems.controllers import make_controller  # noqa: E402
 from problems.scenarios import get_scenario  # noqa: E402
 
 
-def measure(backend: str, N: int, steps: int) -> dict:
-    """One backend at horizon N: cold and warm solve times (s), iterations, verified count."""
+def measure(backend: str, N: int, steps: int, cold_repeats: int) -> dict:
+    """One backend at horizon N: cold (median over fresh controllers) and warm solve times
+    (s), iterations, verified count (of the first loop)."""
     inst = dataclasses.replace(get_scenario("t5.1-eight"), horizon=N).build()
-    ctl = make_controller("lmpc", inst, backend=backend)
-    step, x, runs = inst.plant.stepper(4), inst.x0, []
-    for k in range(steps):
-        out = ctl(k, x)
-        r = out.result
-        runs.append((r.solve_time, r.iterations or 0, r.success()))
-        x = np.asarray(step(x, out.u, np.zeros(inst.plant.nw), inst.dt)).ravel()
-    ctl.close()
+    colds, runs = [], []
+    for rep in range(cold_repeats):
+        ctl = make_controller("lmpc", inst, backend=backend)
+        step, x = inst.plant.stepper(4), inst.x0
+        for k in range(steps if rep == 0 else 1):
+            out = ctl(k, x)
+            r = out.result
+            if rep == 0:
+                runs.append((r.solve_time, r.iterations or 0, r.success()))
+            if k == 0:
+                colds.append(r.solve_time)
+            x = np.asarray(step(x, out.u, np.zeros(inst.plant.nw), inst.dt)).ravel()
+        ctl.close()
     warm = np.array([t for t, _, _ in runs[1:]])
     it = np.array([i for _, i, _ in runs[1:]], float)
     per = float(np.median(warm[it > 0] / it[it > 0])) if (it > 0).any() else float("nan")
-    return {"cold": runs[0][0], "cold_it": runs[0][1], "warm": float(np.median(warm)),
+    return {"cold": float(np.median(colds)), "cold_it": runs[0][1], "warm": float(np.median(warm)),
             "it": float(np.median(it)), "per_it": per, "verified": sum(ok for _, _, ok in runs)}
 
 
@@ -42,10 +50,11 @@ def main() -> None:
     backends = sys.argv[1].split(",")
     steps = int(sys.argv[2]) if len(sys.argv) > 2 else 12
     horizons = [int(n) for n in (sys.argv[3] if len(sys.argv) > 3 else "50,900").split(",")]
+    cold_repeats = int(sys.argv[4]) if len(sys.argv) > 4 else 3
     for backend in backends:
-        rows = {N: measure(backend, N, steps) for N in horizons}
+        rows = {N: measure(backend, N, steps, cold_repeats) for N in horizons}
         for N, d in rows.items():
-            print(f"{backend} N={N}: cold {d['cold'] * 1e3:.2f} ms ({d['cold_it']} it), warm median "
+            print(f"{backend} N={N}: cold (median of {cold_repeats}) {d['cold'] * 1e3:.2f} ms ({d['cold_it']} it), warm median "
                   f"{d['warm'] * 1e3:.2f} ms, iterations {d['it']:.0f}, per iteration {d['per_it'] * 1e3:.3f} ms, "
                   f"verified {d['verified']}/{steps}", flush=True)
         a, z = rows[horizons[0]], rows[horizons[-1]]
