@@ -153,6 +153,7 @@ def _failed_solves(r) -> bool:
 def sweep_summary(df: "pd.DataFrame", store: Path, *, n_slowest: int = 5, n_failing: int = 10) -> str:
     """The end of a sweep in a few lines: runs by status, the slowest runs, the failing runs
     with their message, and where the store is (the full table: ``--verbose``)."""
+    from bench.report.cells import excerpt
     from bench.runner.terminal import _duration
 
     if not len(df):
@@ -178,9 +179,8 @@ def sweep_summary(df: "pd.DataFrame", store: Path, *, n_slowest: int = 5, n_fail
     if bad:
         out.append(f"failing runs ({len(bad)}" + (f"; the first {n_failing}" if len(bad) > n_failing else "") + "):")
         for r in bad[:n_failing]:
-            msg = str(r.get("message") or "")
             what = (f"{int(float(r.get('n_failures')))} failed solves ({r.get('failure_statuses')})"
-                    if r.get("status") == "completed" else msg if len(msg) <= 100 else msg[:99] + "…")
+                    if r.get("status") == "completed" else excerpt(r.get("message") or "", 100))
             out.append(f"  {r.get('status'):<9} {name(r)}: {what}")
     out.append(f"full table: --verbose; report: cablebench report {store}")
     return "\n".join(out)

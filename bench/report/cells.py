@@ -58,3 +58,10 @@ def _int(v) -> str:
 
 def _num0(v) -> float:
     return 0.0 if _is_nan(v) else float(v)
+
+
+def excerpt(text, n: int) -> str:
+    """``text`` cut to at most ``n`` characters, a cut one ending in "…" (so that a reader
+    knows the message goes on, in the store's ``message_full``)."""
+    text = str(text)
+    return text if len(text) <= n else text[:n - 1] + "…"

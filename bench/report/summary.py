@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from bench.report.cells import _is_nan, _ms, md_table
+from bench.report.cells import _is_nan, _ms, excerpt, md_table
 from bench.report.comparison import _comparable, backend_kind
 from bench.report.drawing import _Context
 from bench.report.runs import ACCURACY_FLOOR, _wall, accuracy, failure_fraction, succeeded
@@ -75,10 +75,10 @@ def _failed_line(status: str, rows) -> str:
     for ctrl, bs in sorted(by_ctrl.items(), key=lambda kv: -len(kv[1])):
         names = ", ".join(dict.fromkeys(bs[:3])) + (f", +{len(bs) - 3}" if len(bs) > 3 else "")
         parts.append(f"{ctrl} {len(bs)} ({names})")
-    who, more = "; ".join(parts), ""
+    who = "; ".join(parts)
     msg = next((str(r.get("message")) for r in rows if not _is_nan(r.get("message")) and r.get("message")), "")
-    msg = f" (e.g. \"{msg[:110]}\")" if msg else ""
-    return f"- **{status}** ({len(rows)}): {who}{more}{msg}"
+    msg = f" (e.g. \"{excerpt(msg, 110)}\")" if msg else ""
+    return f"- **{status}** ({len(rows)}): {who}{msg}"
 
 
 def section_summary(c: _Context) -> str:

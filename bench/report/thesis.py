@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from bench.report.cells import _f, _is_nan, _num0, md_table
+from bench.report.cells import _f, _is_nan, _num0, excerpt, md_table
 from bench.report.drawing import _Context
 from bench.report.runs import _default_backend, _scenario, _stand_in
 from bench.store import Store
@@ -223,7 +223,7 @@ def _why_not(sc, canon: dict, t_order: list, per_axis: bool = True, suffix: str 
         if r is not None and r.get("status") != "completed":
             msg = str(r.get("message") or "").strip()
             facts.append(f"{c} {r.get('status')} at step {int(_num0(r.get('n_steps')))}"
-                         + (f" ({msg[:160]})" if msg else ""))
+                         + (f" ({excerpt(msg, 160)})" if msg else ""))
     for i, a in enumerate(t_order if per_axis else []):
         for b in t_order[i + 1:]:  # the thesis has a before b
             ra, rb = canon.get(a), canon.get(b)

@@ -53,3 +53,19 @@ def test_a_thesis_row_names_a_run_that_is_not_of_the_default_profile_seed_or_rep
     assert run_label(_row("lmpc", 1500, "completed", "riccati+piqp")) == "riccati+piqp"
     md, _ = thesis_tables(pd.DataFrame([{**low, "rmse_x": 0.3, "rmse_y": 0.3, "rmse_z": 0.1}]))
     assert "| riccati+piqp, profile low, seed 1, repeat 2 |" in md
+
+
+def test_failures_name_the_seed_and_repeat_where_they_vary_and_mark_cut_messages(tmp_path):
+    from bench.report.cells import excerpt
+    from bench.report.drawing import _Context
+    from bench.report.failures import section_failures
+
+    assert excerpt("abc", 3) == "abc" and excerpt("abcd", 3) == "ab…"
+    long = "left the model's domain at step 2: " + "cable 1 slack " * 20
+    runs = [{**_row("lmpc", 2, "diverged", "piqp"), "seed": s, "repeat": k, "message": long, "run_id": f"r{s}{k}"}
+            for s in (0, 1) for k in (0, 1)]
+    md = section_failures(_Context(None, pd.DataFrame(runs), [], tmp_path, 0, "", []))
+    assert "| profile | seed | repeat | status |" in md
+    assert md.count(long[:159] + "…") == 4 and long not in md
+    md = section_failures(_Context(None, pd.DataFrame(runs[:1]), [], tmp_path, 0, "", []))
+    assert "| seed |" not in md  # nothing varies: no column
