@@ -5,7 +5,7 @@
 For each backend and horizon (default 50,900) runs ``steps`` (default 12) closed-loop LMPC
 steps of t5.1-eight from its start with one BLAS thread and prints: the cold solve (step 0:
 the median over ``cold repeats`` fresh controllers, default 3, since one sample of a few ms
-moves by 10 % between runs), the median warm solve (steps 1..), median iterations, the
+moved by 10-35 % between runs), the median warm solve (steps 1..), median iterations, the
 median of solve time / iterations, how many solves the suite verified, and the ratios
 between the last and the first horizon.
 """
