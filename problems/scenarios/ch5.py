@@ -186,12 +186,6 @@ THREE_CABLE_BANDS = {
     **{f"alpha{k}": (a - 2.0, a + 2.0) for k, a in THREE_AZIMUTHS.items()},
     **{f"beta{k}": (THREE_ELEVATION - 5.0, THREE_ELEVATION + 5.0) for k in THREE_AZIMUTHS},
 }
-# The LMPC keeps its cables taut here too, with Table 5.2's rows (a reading beyond the
-# thesis, like the scenario): without them, since slack cables end a run (problems.domain),
-# every LMPC backend slackens cable 1 at step 1 (tension -0.32 N with piqp and
-# riccati+piqp: quad 1's thrust driven towards its lower limit from the start at rest) and
-# the run ends at step 2; with them the tensions stay >= 0.28 N (measured, N = 50)
-X5_CONTROLLER_OPTIONS = T52_CONTROLLER_OPTIONS
 register(Scenario(
     name="x5-three-spiral",
     description="Beyond the thesis: three quads on the spiral from (0,0,0), wall x >= -0.5, "
@@ -202,5 +196,11 @@ register(Scenario(
     state_bounds={"xP": (-0.5, None), **THREE_CABLE_BANDS,
                   **{f"{a}{k}": (-20.0, 20.0) for k in (1, 2, 3) for a in ("phi", "theta")}},
     controllers=("lmpc", "nmpc", "lqr"), table="", horizon=50,
-    controller_options=X5_CONTROLLER_OPTIONS,
+    # the LMPC keeps its cables taut here too, with Table 5.2's rows (a reading beyond the
+    # thesis, like the scenario): without them, since slack cables end a run
+    # (problems.domain), every LMPC backend slackens cable 1 at step 1 (tension -0.32 N with
+    # piqp and riccati+piqp: quad 1's thrust driven towards its lower limit from the start
+    # at rest) and the run ends at step 2; with them the tensions stay >= 0.28 N (measured,
+    # N = 50)
+    controller_options=T52_CONTROLLER_OPTIONS,
 ))
