@@ -9,7 +9,9 @@ status.
 Definitions used below (also printed in the report):
 
 - a *problem* is one closed-loop task: (scenario, controller, profile, horizon, duration,
-  steps, seed, repeat); the *solvers* compared on it are the backends that ran it;
+  steps, seed); the *solvers* compared on it are the backends that ran it. A run repeated
+  (``--repeats``) is one entry of its problem: the repeat that fared worst, with its times
+  the medians over the repeats (``comparison.fold_repeats``);
 - a run *succeeds* when it completed (no error, divergence, timeout or crash) and none of
   its solves failed, by the suite's verdict (``n_failures``, ``bench.metrics``): a step's
   solve fails unless the suite's verification accepted it and no fallback was applied,
@@ -35,8 +37,8 @@ the pool the figures render in). Every public name is re-exported here.
 from __future__ import annotations
 
 from bench.report.cells import md_table
-from bench.report.comparison import (KIND_GROUPS, NATIVE_QP, PROBLEM_KEYS, backend_kind, comparison_table, family,
-                                     problems, refused, section_comparison)
+from bench.report.comparison import (KIND_GROUPS, NATIVE_QP, PROBLEM_KEYS, TIME_COLUMNS, backend_kind,
+                                     comparison_table, family, fold_repeats, problems, refused, section_comparison)
 from bench.report.document import DETAIL_SECTIONS, anchor, contents, write_report
 from bench.report.environment import section_environment
 from bench.report.failures import section_failures
@@ -50,9 +52,9 @@ from bench.report.thesis import (CONSTRAINT_TOL, MIN_COMMON, canonical, section_
 from bench.report.trajectories import section_trajectories
 
 __all__ = ["ACCURACY_FLOOR", "CONSTRAINT_TOL", "DETAIL_SECTIONS", "FAIL_FACTOR", "KIND_GROUPS", "MIN_COMMON",
-           "NATIVE_QP", "PROBLEM_KEYS", "PROFILE_METRICS", "SGM_METRICS", "SHIFT", "SINGLES_PER_FIGURE", "TOP",
+           "NATIVE_QP", "PROBLEM_KEYS", "PROFILE_METRICS", "SGM_METRICS", "SHIFT", "SINGLES_PER_FIGURE", "TIME_COLUMNS", "TOP",
            "accuracy", "anchor", "backend_kind", "best_backends", "canonical", "comparison_table", "contents",
-           "failure_fraction", "family", "md_table", "problems", "profile_ratios", "rank_key", "refused",
+           "failure_fraction", "family", "fold_repeats", "md_table", "problems", "profile_ratios", "rank_key", "refused",
            "section_comparison", "section_environment", "section_failures", "section_profiles", "section_steps",
            "section_summary", "section_thesis", "section_trajectories", "sgm_data", "sgm_table",
            "shifted_geomean", "succeeded", "table_run", "thesis_tables", "thesis_verdicts", "write_report"]

@@ -2,22 +2,29 @@
 per-problem solver comparison tables (section "Solver comparison per scenario")."""
 from __future__ import annotations
 
+import json
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from bench.report.cells import _e, _f, _int, _is_nan, _ms, _num0, md_table
 from bench.report.drawing import _Context
-from bench.report.runs import _uses_backend, _wall, rank_key
+from bench.report.runs import _uses_backend, _wall, failure_fraction, rank_key
 
 if TYPE_CHECKING:
     import pandas as pd
 
-PROBLEM_KEYS = ("scenario", "controller", "settings", "horizon", "duration", "n_steps_requested", "seed", "repeat")
+#: what makes runs one problem: the repeats of a run are one problem, not several (``fold_repeats``)
+PROBLEM_KEYS = ("scenario", "controller", "settings", "horizon", "duration", "n_steps_requested", "seed")
+#: the per-run times that a backend's repeats are folded into by their median
+TIME_COLUMNS = ("solve_time_median", "solve_time_p95", "solve_time_max", "solve_wall_median", "solve_wall_p95",
+                "solve_wall_max", "controller_time_median", "controller_time_max", "setup_time",
+                "overhead_median", "wall_time", "cpu_time")
 
 
 def problems(df: "pd.DataFrame") -> "list[pd.DataFrame]":
-    """Groups of runs of optimisation-based controllers comparable across backends."""
+    """Groups of runs of optimisation-based controllers comparable across backends, one row
+    per backend (its repeats folded: ``fold_repeats``)."""
     import pandas as pd
 
     if not len(df):
@@ -32,8 +39,54 @@ def problems(df: "pd.DataFrame") -> "list[pd.DataFrame]":
                            for _, r in d.iterrows()])
     groups = []
     for _, g in keyed.groupby("_key", sort=False):
-        groups.append(g.drop(columns="_key").reset_index(drop=True))
+        groups.append(fold_repeats(g.drop(columns="_key").reset_index(drop=True)))
     return [g for g in groups if len(g) and isinstance(g, pd.DataFrame)]
+
+
+def fold_repeats(g: "pd.DataFrame") -> "pd.DataFrame":
+    """One problem's runs with each backend's repeats (``--repeats``: the same task run again
+    for timing statistics) folded into one row, so that a repeat is neither a problem of
+    its own in the profiles and means nor a table of its own. The row is the repeat that
+    fared worst (the largest ``failure_fraction``; the first such repeat), so that a failure
+    in any repeat shows, with each of ``TIME_COLUMNS`` the median over all repeats of that
+    repeat's figure. Added: ``repeats`` (how many), ``repeat_run_ids`` (theirs, in repeat
+    order), ``repeat_wall_min`` / ``repeat_wall_max`` (the spread of the median per-step
+    wall time over the completed repeats) and ``repeat_statuses`` (e.g. "completed 2,
+    timeout 1"; empty when they agree)."""
+    import pandas as pd
+
+    rows = []
+    for _, runs in g.groupby([_spec_but_repeat(r) for _, r in g.iterrows()], sort=False):
+        runs = runs.sort_values("repeat", kind="stable") if "repeat" in runs else runs
+        worst = max(range(len(runs)), key=lambda i: (failure_fraction(runs.iloc[i]), -i))
+        row = runs.iloc[worst].copy()
+        if len(runs) > 1:
+            for col in TIME_COLUMNS:
+                if col in runs:
+                    v = pd.to_numeric(runs[col], errors="coerce").dropna()
+                    row[col] = float(np.median(v)) if len(v) else np.nan
+        walls = [_wall(r, "median") for _, r in runs.iterrows() if r.get("status") == "completed"]
+        walls = [w for w in walls if np.isfinite(w)]
+        counts = runs["status"].value_counts(sort=False)
+        row["repeats"] = len(runs)
+        row["repeat_run_ids"] = tuple(runs["run_id"]) if "run_id" in runs else ()
+        row["repeat_wall_min"] = min(walls) if walls else np.nan
+        row["repeat_wall_max"] = max(walls) if walls else np.nan
+        row["repeat_statuses"] = "" if len(counts) == 1 else ", ".join(f"{s} {n}" for s, n in counts.items())
+        rows.append(row)
+    return pd.DataFrame(rows).reset_index(drop=True)
+
+
+def _spec_but_repeat(r) -> str:
+    """What a run was asked for (its ``spec``) without its repeat number: the runs with the
+    same one are repeats of each other (runs of one backend with other options are not)."""
+    spec = r.get("spec")
+    try:
+        d = json.loads(spec)
+    except (TypeError, ValueError):
+        d = {k: (None if _is_nan(r.get(k)) else str(r.get(k))) for k in ("backend", "options", "substeps")}
+    d.pop("repeat", None)
+    return json.dumps(d, sort_keys=True, default=str)
 
 
 def _problem_title(g) -> str:
@@ -47,8 +100,9 @@ def _problem_title(g) -> str:
         bits.append(f"{int(float(r['n_steps_requested']))} steps")
     if not _is_nan(r.get("seed")) and float(r["seed"]):
         bits.append(f"seed {int(float(r['seed']))}")
-    if not _is_nan(r.get("repeat")) and float(r["repeat"]):
-        bits.append(f"repeat {int(float(r['repeat']))}")
+    n = int(g["repeats"].max()) if "repeats" in g else 1
+    if n > 1:
+        bits.append(f"{n} repeats")
     return ", ".join(bits)
 
 
@@ -56,6 +110,7 @@ def comparison_table(g: "pd.DataFrame") -> str:
     """One problem's runs, a row per backend: outcome, plant-level constraint satisfaction and
     slack, per-step solve times, setup, overhead, iterations, worst residuals."""
     order = sorted(g.iterrows(), key=lambda ir: rank_key(ir[1], _wall(ir[1], "median")))
+    repeated = "repeats" in g and g["repeats"].max() > 1
     rows = []
     for _, r in order:
         failed = _int(r.get("n_failures"))
@@ -71,12 +126,26 @@ def comparison_table(g: "pd.DataFrame") -> str:
                      _ms(_wall(r, "median")), _ms(_wall(r, "max")),
                      _ms(r.get("setup_time")), _ms(r.get("overhead_median")), _f(r.get("iterations_median"), ".0f"),
                      _e(r.get("primal_residual_max")), _e(r.get("dual_residual_max")),
-                     _e(r.get("duality_gap_max")), _e(r.get("cost_error_max"))])
+                     _e(r.get("duality_gap_max")), _e(r.get("cost_error_max"))]
+                    + ([_repeats_cell(r)] if repeated else []))
     return md_table(["backend", "status", "steps", "failed solves (suite)", "solver statuses", "rmse x",
                      "rmse y", "rmse z",
                      "state viol", "input viol", "slack max", "solve med (ms)", "p95 (ms)", "max (ms)",
                      "wall med (ms)", "wall max (ms)", "setup (ms)", "overhead med (ms)", "iters med",
-                     "primal res", "dual res", "gap", "cost err"], rows)
+                     "primal res", "dual res", "gap", "cost err"] + (["repeats"] if repeated else []), rows)
+
+
+def _repeats_cell(r) -> str:
+    """How many repeats a folded row stands for, the spread of their median wall time, and
+    their statuses where they differ: "3; wall med 1.47-1.62 ms" (``fold_repeats``)."""
+    n = int(_num0(r.get("repeats")) or 1)
+    cell = str(n)
+    lo, hi = r.get("repeat_wall_min"), r.get("repeat_wall_max")
+    if n > 1 and not _is_nan(lo):
+        cell += f"; wall med {_ms(lo)}-{_ms(hi)} ms"
+    if not _is_nan(r.get("repeat_statuses")):
+        cell += f"; {r.get('repeat_statuses')}"
+    return cell
 
 
 def _steps(r) -> str:
@@ -157,7 +226,10 @@ def section_comparison(c: _Context) -> str:
           "(as each backend reads it: a modelling layer can misreport it), *wall* the whole solve call the "
           "controller waits for (solver + modelling layer), *setup* the controller's one-off setup, "
           "*overhead* the median of wall minus solver time. Residuals and cost error are the worst over "
-          "the run's steps. Times are summed over a step's solves (ILQR iterates several).\n"]
+          "the run's steps. Times are summed over a step's solves (ILQR iterates several). A run "
+          "repeated (`--repeats`) is one row: the repeat that fared worst, with every time the median "
+          "over the repeats of each repeat's figure; *repeats* gives how many, the spread of their "
+          "median wall times, and their statuses where they differ.\n"]
     if not c.groups:
         md.append("No optimisation-based controller in this store.\n")
     for g in c.groups:

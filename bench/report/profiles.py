@@ -105,7 +105,8 @@ def section_profiles(c: _Context) -> str:
     """Dolan-More profiles and shifted geometric means, QP/LQ and NLP backends apart."""
     md = ["## Performance profiles and shifted geometric means\n",
           "A *problem* is one closed-loop task (scenario, controller, profile, horizon, duration, steps, "
-          "seed, repeat) run by two or more backends of one kind. QP and LQ backends (which solve the same "
+          "seed) run by two or more backends of one kind; a repeated run counts once, with its times the "
+          "medians over its repeats. QP and LQ backends (which solve the same "
           "QPs, the LQ ones from their stage structure) share the profiles; NLP backends have their own. "
           "A run succeeds when it completed and none of its "
           "solves failed by the suite's verdict (a solver's claim of optimal counts only if verified); "

@@ -3,6 +3,7 @@ problems gathered a few to a figure (section "Per-step solve times")."""
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 
@@ -16,13 +17,27 @@ from bench.store import Store
 SINGLES_PER_FIGURE = 8  # single-backend problems gathered into one per-step figure
 
 
-def _step_series(store: Store, row) -> np.ndarray | None:
+def _run_series(store: Store, run_id: str) -> np.ndarray | None:
     """Per-step wall time of the solve calls of a run (solver time where no wall time is stored)."""
-    tr = store.load_trace(row["run_id"])
+    tr = store.load_trace(run_id)
     for key in ("solve_wall_time", "solve_solve_time"):
         if tr is not None and key in tr and np.isfinite(tr[key]).any():
-            return tr[key]
+            return np.asarray(tr[key], float)
     return None
+
+
+def _step_series(store: Store, row) -> np.ndarray | None:
+    """A problem row's per-step times: a run's (``_run_series``), or for a row that folds
+    repeats (``comparison.fold_repeats``) the step-by-step median over them where they ran
+    the same steps (else the row's own run: the repeat that fared worst)."""
+    ids = row.get("repeat_run_ids")
+    if isinstance(ids, tuple) and len(ids) > 1:
+        runs = [_run_series(store, i) for i in ids]
+        if all(v is not None for v in runs) and len({v.size for v in runs}) == 1:
+            with np.errstate(all="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # a step no repeat timed: NaN
+                return np.nanmedian(np.vstack(runs), axis=0)
+    return _run_series(store, row["run_id"])
 
 
 def _short_title(r) -> str:
@@ -75,7 +90,8 @@ def section_steps(c: _Context) -> str:
           "ranked series step by step (log scale), so spikes show; right: every series, ranked top to "
           "bottom by failed solves then median (box = quartiles, whiskers 5-95 %, red dot = worst step; a "
           "label in red gives the fraction of failed solves). The dashed line is the 20 ms control period. "
-          f"The problems run by one backend only are gathered, {SINGLES_PER_FIGURE} to a figure.\n"]
+          f"The problems run by one backend only are gathered, {SINGLES_PER_FIGURE} to a figure. A "
+          "repeated run shows the step-by-step median over its repeats.\n"]
     n_fig = 0
     for title, series, order, failed, slug in _step_figures(_comparable(c.groups), c.store):
         if n_fig >= c.max_figures:

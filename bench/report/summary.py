@@ -39,15 +39,21 @@ def best_backends(groups: "list[pd.DataFrame]") -> dict[str, dict]:
             med = [_wall(r, "median") for r in done]
             worst = [_wall(r, "max") for r in done]
             acc = [accuracy(r) for r in done]
-            ranked.append({"backend": b, "kind": backend_kind(b), "runs": len(rows),
+            ranked.append({"backend": b, "kind": backend_kind(b), "runs": sum(_runs(r) for r in rows),
                            "failed": float(np.mean([failure_fraction(r) for r in rows])),
                            "median": _finite_stat(med, np.median), "worst": _finite_stat(worst, np.max),
                            "accuracy": _finite_stat(acc, np.max)})
         ranked.sort(key=lambda e: (e["failed"], *(v if np.isfinite(v) else math.inf
                                                   for v in (e["median"], e["worst"], e["accuracy"])), e["backend"]))
         out[ctrl] = {"ranked": ranked, "problems": len(use), "compared": bool(multi),
-                     "runs": sum(len(g) for g in use)}
+                     "runs": sum(_runs(r) for g in use for _, r in g.iterrows())}
     return out
+
+
+def _runs(row) -> int:
+    """The runs a problem's row stands for (its repeats, ``comparison.fold_repeats``)."""
+    n = row.get("repeats")
+    return 1 if _is_nan(n) else int(n)
 
 
 def _finite_stat(values, fn) -> float:

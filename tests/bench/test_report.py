@@ -193,3 +193,59 @@ def test_figures_keep_series_apart_and_axes_on_the_reference(tmp_path):
     rows = [{"name": "piqp", "value": 2.0, "success": 1.0, "problems": 3},
             {"name": "osqp", "value": float("nan"), "success": 0.0, "problems": 3}]
     assert plots.sgm_dots(rows, tmp_path / "s.png", title="t", xlabel="ms").is_file()
+
+
+def test_a_repeated_run_is_one_problem_entry_with_median_times_and_its_worst_repeat():
+    """``--repeats`` runs the same task again for timing statistics: the report folds them
+    into one row per backend (times the median over the repeats, the row the repeat that
+    fared worst), and one problem, not one per repeat; runs with other options stay apart."""
+    import json
+
+    import pandas as pd
+
+    from bench.report import best_backends, comparison_table, problems, sgm_data
+
+    def rep(backend, k, t, **kw):
+        spec = {"backend": backend, "controller": "lmpc", "repeat": k, "options": kw.pop("options", {})}
+        return {**_run(backend, t, **kw), "repeat": k, "seed": 0, "run_id": f"{backend}{k}{spec['options']}",
+                "spec": json.dumps(spec)}
+
+    df = pd.DataFrame([rep("piqp", 0, 1e-3), rep("piqp", 1, 3e-3), rep("piqp", 2, 2e-3),
+                       rep("osqp", 0, 1e-4), rep("osqp", 1, 1e-4, status="timeout"), rep("osqp", 2, 5e-4),
+                       rep("piqp", 0, 9e-3, options={"soft": False})])
+    df["controller"] = "lmpc"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr("bench.report.comparison._uses_backend", lambda c: True)
+        groups = problems(df)
+    assert len(groups) == 1  # one problem, not one per repeat
+    g = groups[0]
+    assert len(g) == 3 and sorted(g["repeats"]) == [1, 3, 3]  # the soft=False run is not a repeat
+    piqp = g[(g["backend"] == "piqp") & (g["repeats"] == 3)].iloc[0]
+    assert piqp["solve_wall_median"] == pytest.approx(2e-3)  # the median over the repeats, not repeat 0's
+    assert (piqp["repeat_wall_min"], piqp["repeat_wall_max"]) == (pytest.approx(1e-3), pytest.approx(3e-3))
+    osqp = g[g["backend"] == "osqp"].iloc[0]
+    assert osqp["status"] == "timeout" and osqp["repeat"] == 1  # a failure in any repeat shows
+    assert osqp["repeat_statuses"] == "completed 2, timeout 1"
+    assert osqp["solve_wall_median"] == pytest.approx(1e-4)
+    md = comparison_table(g)
+    assert "| repeats |" in md and "3; wall med 1-3 ms" in md and "completed 2, timeout 1" in md
+    assert next(e for e in sgm_data(groups) if e["backend"] == "osqp")["problems"] == 1
+    ranked = best_backends(groups)["lmpc"]
+    assert ranked["runs"] == 7 and ranked["problems"] == 1
+    assert {e["backend"]: e["runs"] for e in ranked["ranked"]} == {"piqp": 4, "osqp": 3}
+
+
+def test_a_repeated_runs_step_figure_is_the_step_by_step_median_over_its_repeats():
+    from bench.report.steps import _step_series
+
+    traces = {"a": [1.0, 5.0, 3.0], "b": [2.0, 1.0, 3.0], "c": [3.0, 2.0, np.nan], "short": [1.0]}
+
+    class Traces:
+        def load_trace(self, run_id):
+            return {"solve_wall_time": np.array(traces[run_id])}
+
+    row = {"run_id": "b", "repeat_run_ids": ("a", "b", "c")}
+    assert np.allclose(_step_series(Traces(), row), [2.0, 2.0, 3.0])
+    # repeats that ran different steps (one stopped early): the row's own run
+    assert np.allclose(_step_series(Traces(), {**row, "repeat_run_ids": ("a", "short")}), traces["b"])
+    assert np.allclose(_step_series(Traces(), {"run_id": "a"}), traces["a"])
