@@ -37,7 +37,7 @@ the pool the figures render in). Every public name is re-exported here.
 from __future__ import annotations
 
 from bench.report.cells import md_table
-from bench.report.comparison import (KIND_GROUPS, NATIVE_QP, PROBLEM_KEYS, TIME_COLUMNS, backend_kind,
+from bench.report.comparison import (KIND_GROUPS, NATIVE_QP, PROBLEM_KEYS, TIME_COLUMNS, backend_kind, base_backend,
                                      comparison_table, family, fold_repeats, problems, refused, section_comparison)
 from bench.report.document import DETAIL_SECTIONS, anchor, contents, write_report
 from bench.report.environment import section_environment
@@ -52,9 +52,10 @@ from bench.report.thesis import (CONSTRAINT_TOL, MIN_COMMON, canonical, section_
 from bench.report.trajectories import section_trajectories
 
 __all__ = ["ACCURACY_FLOOR", "CONSTRAINT_TOL", "DETAIL_SECTIONS", "FAIL_FACTOR", "KIND_GROUPS", "MIN_COMMON",
-           "NATIVE_QP", "PROBLEM_KEYS", "PROFILE_METRICS", "SGM_METRICS", "SHIFT", "SINGLES_PER_FIGURE", "TIME_COLUMNS", "TOP",
-           "accuracy", "anchor", "backend_kind", "best_backends", "canonical", "comparison_table", "contents",
-           "failure_fraction", "family", "fold_repeats", "md_table", "problems", "profile_ratios", "rank_key", "refused",
-           "section_comparison", "section_environment", "section_failures", "section_profiles", "section_steps",
-           "section_summary", "section_thesis", "section_trajectories", "sgm_data", "sgm_table",
-           "shifted_geomean", "succeeded", "table_run", "thesis_tables", "thesis_verdicts", "write_report"]
+           "NATIVE_QP", "PROBLEM_KEYS", "PROFILE_METRICS", "SGM_METRICS", "SHIFT", "SINGLES_PER_FIGURE",
+           "TIME_COLUMNS", "TOP", "accuracy", "anchor", "backend_kind", "base_backend", "best_backends", "canonical",
+           "comparison_table", "contents", "failure_fraction", "family", "fold_repeats", "md_table", "problems",
+           "profile_ratios", "rank_key", "refused", "section_comparison", "section_environment", "section_failures",
+           "section_profiles", "section_steps", "section_summary", "section_thesis", "section_trajectories",
+           "sgm_data", "sgm_table", "shifted_geomean", "succeeded", "table_run", "thesis_tables", "thesis_verdicts",
+           "write_report"]

@@ -39,7 +39,7 @@ def problems(df: "pd.DataFrame") -> "list[pd.DataFrame]":
                            for _, r in d.iterrows()])
     groups = []
     for _, g in keyed.groupby("_key", sort=False):
-        groups.append(fold_repeats(g.drop(columns="_key").reset_index(drop=True)))
+        groups.append(_name_variants(fold_repeats(g.drop(columns="_key").reset_index(drop=True))))
     return [g for g in groups if len(g) and isinstance(g, pd.DataFrame)]
 
 
@@ -77,16 +77,51 @@ def fold_repeats(g: "pd.DataFrame") -> "pd.DataFrame":
     return pd.DataFrame(rows).reset_index(drop=True)
 
 
-def _spec_but_repeat(r) -> str:
-    """What a run was asked for (its ``spec``) without its repeat number: the runs with the
-    same one are repeats of each other (runs of one backend with other options are not)."""
-    spec = r.get("spec")
+def _spec_fields(r) -> dict:
+    """What a run was asked for (its ``spec``), its controller options among the fields,
+    without its repeat number (stores without a spec: backend, options, substeps)."""
     try:
-        d = json.loads(spec)
+        d = json.loads(r.get("spec"))
     except (TypeError, ValueError):
         d = {k: (None if _is_nan(r.get(k)) else str(r.get(k))) for k in ("backend", "options", "substeps")}
     d.pop("repeat", None)
-    return json.dumps(d, sort_keys=True, default=str)
+    opts = d.pop("options", None)
+    if isinstance(opts, dict):
+        d.update(opts)
+    elif opts is not None:
+        d["options"] = opts
+    return d
+
+
+def _spec_but_repeat(r) -> str:
+    """The runs with the same one of these are repeats of each other (runs of one backend
+    with other options are not)."""
+    return json.dumps(_spec_fields(r), sort_keys=True, default=str)
+
+
+def _name_variants(g: "pd.DataFrame") -> "pd.DataFrame":
+    """Rows of one backend in one problem that are not repeats of each other (other options,
+    substeps or time limit; a store that two sweeps wrote into) named apart by what differs,
+    "piqp [warm=none]", so that no table, profile or ranking merges or overwrites them
+    (``base_backend`` gives the backend back)."""
+    names = g["backend"].fillna("")
+    if not names.duplicated().any():
+        return g
+    g = g.copy()
+    for name, idx in g.groupby(names, sort=False).groups.items():
+        if len(idx) < 2:
+            continue
+        specs = [_spec_fields(g.loc[i]) for i in idx]
+        keys = sorted({k for d in specs for k in d if any(d.get(k) != e.get(k) for e in specs)})
+        for i, d in zip(idx, specs):
+            what = ", ".join(f"{k}={json.dumps(d[k], default=str) if k in d else 'default'}" for k in keys)
+            g.at[i, "backend"] = f"{name or '(default)'} [{what}]"
+    return g
+
+
+def base_backend(name: str) -> str:
+    """A backend's registry name from a report label (``_name_variants``: "piqp [warm=none]")."""
+    return name.split(" [", 1)[0]
 
 
 def _problem_title(g) -> str:
@@ -167,6 +202,7 @@ def backend_kind(name: str) -> str:
     judged by its name."""
     from solvers.registry import accepts
 
+    name = base_backend(name)
     try:
         return accepts(name)
     except Exception:
@@ -183,6 +219,7 @@ def family(name: str) -> str:
     """The family a backend is plotted with: its interface (cvxpy, qpsolvers, casadi conic,
     native QP), the structure-exploiting LQ solvers, or the NLP interfaces."""
     kind = backend_kind(name)
+    name = base_backend(name)
     prefix = name.split("/", 1)[0] if "/" in name else ""
     if kind == "lq":
         return "LQ (structure-exploiting)"
@@ -229,7 +266,9 @@ def section_comparison(c: _Context) -> str:
           "the run's steps. Times are summed over a step's solves (ILQR iterates several). A run "
           "repeated (`--repeats`) is one row: the repeat that fared worst, with every time the median "
           "over the repeats of each repeat's figure; *repeats* gives how many, the spread of their "
-          "median wall times, and their statuses where they differ.\n"]
+          "median wall times, and their statuses where they differ. Runs of one backend that differ in "
+          "something else (a controller option, the substeps, the time limit: two sweeps into one store) "
+          "are rows apart, named by what differs: *piqp [warm=\"none\"]*.\n"]
     if not c.groups:
         md.append("No optimisation-based controller in this store.\n")
     for g in c.groups:

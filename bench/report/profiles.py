@@ -146,7 +146,8 @@ def section_profiles(c: _Context) -> str:
             ratios = profile_ratios(c.groups, metric, kinds)
             if ratios:
                 p = c.draw(plots.performance_profile, ratios, c.fig_dir / f"profile_{name}_{tag}.png", family=fam,
-                           title=f"{label} backends: performance profile of the {what} ({len(gs)} problems)",
+                           title=f"{label} backends: performance profile of the {what} "
+                                 f"({len(gs)} problem{'s' if len(gs) > 1 else ''})",
                            xlabel=f"within this factor of the best {name}")
                 md.append(f"![profile {name} {tag}](fig/{p.name})\n")
     if not any_kind:

@@ -220,7 +220,9 @@ def test_a_repeated_run_is_one_problem_entry_with_median_times_and_its_worst_rep
     assert len(groups) == 1  # one problem, not one per repeat
     g = groups[0]
     assert len(g) == 3 and sorted(g["repeats"]) == [1, 3, 3]  # the soft=False run is not a repeat
-    piqp = g[(g["backend"] == "piqp") & (g["repeats"] == 3)].iloc[0]
+    # ... and is named apart from them, by the option that differs
+    assert set(g["backend"]) == {"piqp [soft=default]", "piqp [soft=false]", "osqp"}
+    piqp = g[g["backend"] == "piqp [soft=default]"].iloc[0]
     assert piqp["solve_wall_median"] == pytest.approx(2e-3)  # the median over the repeats, not repeat 0's
     assert (piqp["repeat_wall_min"], piqp["repeat_wall_max"]) == (pytest.approx(1e-3), pytest.approx(3e-3))
     osqp = g[g["backend"] == "osqp"].iloc[0]
@@ -229,10 +231,16 @@ def test_a_repeated_run_is_one_problem_entry_with_median_times_and_its_worst_rep
     assert osqp["solve_wall_median"] == pytest.approx(1e-4)
     md = comparison_table(g)
     assert "| repeats |" in md and "3; wall med 1-3 ms" in md and "completed 2, timeout 1" in md
-    assert next(e for e in sgm_data(groups) if e["backend"] == "osqp")["problems"] == 1
+    assert all(e["problems"] == 1 for e in sgm_data(groups))
     ranked = best_backends(groups)["lmpc"]
     assert ranked["runs"] == 7 and ranked["problems"] == 1
-    assert {e["backend"]: e["runs"] for e in ranked["ranked"]} == {"piqp": 4, "osqp": 3}
+    assert {e["backend"]: e["runs"] for e in ranked["ranked"]} == {"piqp [soft=default]": 3, "piqp [soft=false]": 1,
+                                                                   "osqp": 3}
+    assert {e["kind"] for e in ranked["ranked"]} == {"qp"}
+    from bench.report import family, profile_ratios
+
+    assert family("piqp [soft=false]") == "native QP"
+    assert set(profile_ratios(groups, lambda row: row["solve_wall_median"])) == set(g["backend"])
 
 
 def test_a_repeated_runs_step_figure_is_the_step_by_step_median_over_its_repeats():
