@@ -141,33 +141,49 @@ def _problem_title(g) -> str:
     return ", ".join(bits)
 
 
+HEADERS = ["backend", "status", "steps", "failed solves (suite)", "solver statuses", "rmse x", "rmse y", "rmse z",
+           "state viol", "input viol", "slack max", "solve med (ms)", "p95 (ms)", "max (ms)", "wall med (ms)",
+           "wall max (ms)", "setup (ms)", "overhead med (ms)", "iters med", "primal res", "dual res", "gap",
+           "cost err"]
+
+
+def _repeated(groups) -> bool:
+    return any("repeats" in g and g["repeats"].max() > 1 for g in groups)
+
+
+def _cells(r, repeated: bool) -> list:
+    """One row's cells under ``HEADERS`` (and *repeats*, ``_repeats_cell``, if ``repeated``)."""
+    failed = _int(r.get("n_failures"))
+    if failed and not _is_nan(r.get("n_solve_steps")):
+        failed += f" of {_int(r.get('n_solve_steps'))}"
+    if not _is_nan(r.get("failure_statuses")) and r.get("failure_statuses"):
+        failed += f" ({r.get('failure_statuses')})"
+    claims = "" if _is_nan(r.get("solve_statuses")) else str(r.get("solve_statuses"))
+    return ([r.get("backend") or "(default)", r.get("status"), _steps(r), failed, claims,
+             _f(r.get("rmse_x")), _f(r.get("rmse_y")), _f(r.get("rmse_z")),
+             _e(r.get("max_state_violation")), _e(r.get("max_input_violation")), _e(r.get("slack_max")),
+             _ms(r.get("solve_time_median")), _ms(r.get("solve_time_p95")), _ms(r.get("solve_time_max")),
+             _ms(_wall(r, "median")), _ms(_wall(r, "max")),
+             _ms(r.get("setup_time")), _ms(r.get("overhead_median")), _f(r.get("iterations_median"), ".0f"),
+             _e(r.get("primal_residual_max")), _e(r.get("dual_residual_max")),
+             _e(r.get("duality_gap_max")), _e(r.get("cost_error_max"))]
+            + ([_repeats_cell(r)] if repeated else []))
+
+
 def comparison_table(g: "pd.DataFrame") -> str:
     """One problem's runs, a row per backend: outcome, plant-level constraint satisfaction and
     slack, per-step solve times, setup, overhead, iterations, worst residuals."""
     order = sorted(g.iterrows(), key=lambda ir: rank_key(ir[1], _wall(ir[1], "median")))
-    repeated = "repeats" in g and g["repeats"].max() > 1
-    rows = []
-    for _, r in order:
-        failed = _int(r.get("n_failures"))
-        if failed and not _is_nan(r.get("n_solve_steps")):
-            failed += f" of {_int(r.get('n_solve_steps'))}"
-        if not _is_nan(r.get("failure_statuses")) and r.get("failure_statuses"):
-            failed += f" ({r.get('failure_statuses')})"
-        claims = "" if _is_nan(r.get("solve_statuses")) else str(r.get("solve_statuses"))
-        rows.append([r.get("backend") or "(default)", r.get("status"), _steps(r), failed, claims,
-                     _f(r.get("rmse_x")), _f(r.get("rmse_y")), _f(r.get("rmse_z")),
-                     _e(r.get("max_state_violation")), _e(r.get("max_input_violation")), _e(r.get("slack_max")),
-                     _ms(r.get("solve_time_median")), _ms(r.get("solve_time_p95")), _ms(r.get("solve_time_max")),
-                     _ms(_wall(r, "median")), _ms(_wall(r, "max")),
-                     _ms(r.get("setup_time")), _ms(r.get("overhead_median")), _f(r.get("iterations_median"), ".0f"),
-                     _e(r.get("primal_residual_max")), _e(r.get("dual_residual_max")),
-                     _e(r.get("duality_gap_max")), _e(r.get("cost_error_max"))]
-                    + ([_repeats_cell(r)] if repeated else []))
-    return md_table(["backend", "status", "steps", "failed solves (suite)", "solver statuses", "rmse x",
-                     "rmse y", "rmse z",
-                     "state viol", "input viol", "slack max", "solve med (ms)", "p95 (ms)", "max (ms)",
-                     "wall med (ms)", "wall max (ms)", "setup (ms)", "overhead med (ms)", "iters med",
-                     "primal res", "dual res", "gap", "cost err"] + (["repeats"] if repeated else []), rows)
+    repeated = _repeated([g])
+    return md_table(HEADERS + (["repeats"] if repeated else []), [_cells(r, repeated) for _, r in order])
+
+
+def singles_table(groups: "list[pd.DataFrame]") -> str:
+    """The problems run by one backend, a row each (a table of one row per problem would
+    bury the comparisons): the problem, then ``comparison_table``'s columns."""
+    repeated = _repeated(groups)
+    rows = [[_problem_title(g)] + _cells(r, repeated) for g in groups for _, r in g.iterrows()]
+    return md_table(["problem"] + HEADERS + (["repeats"] if repeated else []), rows)
 
 
 def _repeats_cell(r) -> str:
@@ -247,7 +263,8 @@ def _comparable(groups):
 
 
 def section_comparison(c: _Context) -> str:
-    """One table per problem: every backend's outcome, times and residuals."""
+    """One table per problem run by several backends: every backend's outcome, times and
+    residuals; then the problems run by one backend, in one table."""
     md = ["## Solver comparison per scenario\n",
           "Sorted by the fraction of failed solves (a run that did not complete counts as 100 %), then "
           "median per-step wall time. *steps*: control steps run (of those "
@@ -268,10 +285,16 @@ def section_comparison(c: _Context) -> str:
           "over the repeats of each repeat's figure; *repeats* gives how many, the spread of their "
           "median wall times, and their statuses where they differ. Runs of one backend that differ in "
           "something else (a controller option, the substeps, the time limit: two sweeps into one store) "
-          "are rows apart, named by what differs: *piqp [warm=\"none\"]*.\n"]
+          "are rows apart, named by what differs: *piqp [warm_start=\"none\"]*. The problems run by one "
+          "backend only share one table, a row each.\n"]
     if not c.groups:
         md.append("No optimisation-based controller in this store.\n")
+    singles = [g for g in c.groups if g["backend"].nunique() < 2]
     for g in c.groups:
-        md.append(f"### {_problem_title(g)}\n")
-        md.append(comparison_table(g) + "\n")
+        if g["backend"].nunique() >= 2:
+            md.append(f"### {_problem_title(g)}\n")
+            md.append(comparison_table(g) + "\n")
+    if singles:
+        md.append("### Problems run by one backend\n")
+        md.append(singles_table(singles) + "\n")
     return "\n".join(md)

@@ -8,7 +8,7 @@ import warnings
 import numpy as np
 
 from bench import plots
-from bench.report.cells import _int, _is_nan, _slug
+from bench.report.cells import _int, _is_nan, _num0, _slug
 from bench.report.comparison import PROBLEM_KEYS, _comparable, _problem_title
 from bench.report.drawing import _Context
 from bench.report.runs import _wall, failure_fraction, rank_key
@@ -41,9 +41,14 @@ def _step_series(store: Store, row) -> np.ndarray | None:
 
 
 def _short_title(r) -> str:
-    """A run named in a few words: scenario / controller, horizon [backend]."""
-    n = "" if _is_nan(r.get("horizon")) else f", N {_int(r.get('horizon'))}"
-    return f"{r['scenario']} / {r['controller']}{n} [{r.get('backend') or 'default'}]"
+    """A run named in a few words: scenario / controller, horizon, profile and seed where
+    not the defaults [backend]."""
+    bits = [] if _is_nan(r.get("horizon")) else [f"N {_int(r.get('horizon'))}"]
+    if not _is_nan(r.get("settings")) and r.get("settings") != "default":
+        bits.append(str(r.get("settings")))
+    if _num0(r.get("seed")):
+        bits.append(f"seed {_int(r.get('seed'))}")
+    return f"{r['scenario']} / {r['controller']}{''.join(', ' + b for b in bits)} [{r.get('backend') or 'default'}]"
 
 
 def _ranked(g):
@@ -72,7 +77,9 @@ def _step_figures(groups, store: Store):
         for r in _ranked(g):
             v = _step_series(store, r)
             if v is not None:
-                name = _short_title(r)
+                name = base = _short_title(r)
+                while name in singles:  # problems that differ in their duration or steps only
+                    name = f"{base} #{sum(k.startswith(base) for k in singles) + 1}"
                 singles[name], failed[name] = v, failure_fraction(r)
     names = sorted(singles, key=lambda n: (failed[n], float(np.nanmedian(singles[n]))))
     n_figs = math.ceil(len(names) / SINGLES_PER_FIGURE)

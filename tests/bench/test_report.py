@@ -40,6 +40,11 @@ def test_report_has_tables_figures_and_failures(tiny_store):
     assert "[Failures](#failures)" in md and "**Best backends per controller**" in md
     assert any(f.startswith("steps_t4.3-eight-lmpc") for f in figs)
     assert "steps_single-backend-1.png" in figs  # problems run by one backend share a figure
+    # ... and one table, a row each, under the problem's name; the three-backend problem has its own
+    singles = md[md.index("### Problems run by one backend\n"):md.index("## Performance profiles")]
+    assert "| problem | backend |" in singles and "| t5.1-spiral / lmpc, profile default, N = 8, 15 steps |" in singles
+    comparison = md[md.index("## Solver comparison"):md.index("## Performance profiles")]
+    assert "### t5.1-spiral" not in comparison and "### t4.3-eight / lmpc" in comparison
     assert sum(f.startswith("steps_") for f in figs) == 2
     for col in ("| steps |", "| state viol | input viol | slack max |", "| setup (ms) | overhead med (ms) |"):
         assert col in md, col
@@ -257,3 +262,23 @@ def test_a_repeated_runs_step_figure_is_the_step_by_step_median_over_its_repeats
     # repeats that ran different steps (one stopped early): the row's own run
     assert np.allclose(_step_series(Traces(), {**row, "repeat_run_ids": ("a", "short")}), traces["b"])
     assert np.allclose(_step_series(Traces(), {"run_id": "a"}), traces["a"])
+
+
+def test_the_per_step_labels_of_problems_run_by_one_backend_name_their_profile_and_seed():
+    """Two single-backend problems that differ in their profile or seed only get two series
+    (before, one label for both: the second overwrote the first)."""
+    import pandas as pd
+
+    from bench.report.steps import _step_figures
+
+    class Traces:
+        def load_trace(self, run_id):
+            return {"solve_wall_time": np.full(3, float(len(run_id)))}
+
+    rows = [{**_run("piqp", 1e-3), "run_id": "r" * (i + 1), "settings": s, "seed": seed}
+            for i, (s, seed) in enumerate((("default", 0), ("low", 0), ("default", 1), ("default", 1)))]
+    rows[3]["duration"] = 4.0  # the same name as rows[2]: kept apart by a number
+    figs = list(_step_figures([pd.DataFrame([r]) for r in rows], Traces()))
+    assert len(figs) == 1
+    assert sorted(figs[0][1]) == ["s / lmpc, N 10 [piqp]", "s / lmpc, N 10, low [piqp]",
+                                  "s / lmpc, N 10, seed 1 [piqp]", "s / lmpc, N 10, seed 1 [piqp] #2"]
