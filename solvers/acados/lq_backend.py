@@ -31,6 +31,13 @@ complementarity low enough for the session's summed duality gap (``_set_options`
 HPIPM runs in its SPEED mode on the partially condensed QP; a QP it stops on at "minimum
 step length" or NaN is solved again by a second solver generated as ``FALLBACK`` says
 (ROBUST mode, no condensing), both attempts counted (``AcadosLQBackend._solve_again``).
+
+Warm starts (``warm_starts = True``: a session hands each solve the previous answer): when
+the warm start is this solver's own last answer, and HPIPM solved that QP, HPIPM starts
+from acados' iterate, primal and dual (``qp_warm_start = 2``, and ``warm_start_first_qp``
+since the one QP of a real-time iteration is its first), else cold: the first solve, a
+new structure, after a failed QP, a warm start from elsewhere (not written into acados'
+iterate), or none asked for. ``extra["warm_start"]`` says which.
 """
 from __future__ import annotations
 
@@ -73,13 +80,15 @@ class AcadosLQBackend(Backend):
     formulation) took 17 iterations and 1.55x SPEED's solve time, paired on the same 150
     states, and the suite verified none of its answers (BALANCE: 2.2x, all verified). With
     ``fallback``, a QP it fails is solved again by a solver generated as ``FALLBACK`` says
-    (:meth:`_solve_again`)."""
+    (:meth:`_solve_again`). ``warm_start=False`` keeps every solve cold (module docstring:
+    when a solve is warm-started)."""
 
     accepts = "lq"
+    warm_starts = True
 
     def __init__(self, name: str, profile: Profile, time_limit: float | None = None, *,
                  hpipm_mode: str = "SPEED", cond_N: int | None = None, condense: bool = True,
-                 fallback: bool = True) -> None:
+                 fallback: bool = True, warm_start: bool = True) -> None:
         super().__init__(name, profile, time_limit)
         if cond_N is not None:
             build.check_cond_N(cond_N)  # (and against N when the structure is known)
@@ -93,6 +102,9 @@ class AcadosLQBackend(Backend):
         self._dyn: tuple | None = None
         self._built_unreported = False
         self._fallback: AcadosLQBackend | None = None  # the FALLBACK solver (prepare or first use)
+        self.warm_start = warm_start
+        self._answer: np.ndarray | None = None  # x of the last answer HPIPM solved (identity)
+        self._warm_mode = 0  # the generated solver's qp_warm_start (0 when generated)
 
     # ------------------------------------------------------------------ structure and data
     def _prepare(self, lq: Any) -> str:
@@ -111,6 +123,7 @@ class AcadosLQBackend(Backend):
             solver, self.build = build.solver(st, lambda name: _acados_ocp(name, form, st),
                                               lambda name: _model_functions(name, form))
             self._solver, self._h, self._form, self._dyn = solver, Handle(solver), form, None
+            self._answer, self._warm_mode = None, 0  # a new solver: a new iterate
             self._set_options(form)
             lam = [self._h.dim(k, "lam") for k in range(lq.N + 1)]
             if lam != [form.lam_size(k) for k in range(lq.N + 1)]:
@@ -258,6 +271,7 @@ class AcadosLQBackend(Backend):
             self._set_vectors(problem)
         except ValueError as exc:
             return RawSolution(Status.ERROR, message=str(exc))
+        warm_started = self._set_warm(warm)
         setup_time = time.perf_counter() - t0
         t1 = time.perf_counter()
         code = self._h.solve()
@@ -267,7 +281,8 @@ class AcadosLQBackend(Backend):
         text, status = _QP_STATUS.get(qp_status, (f"HPIPM status {qp_status}", Status.ERROR))
         if code not in (0, 2) and status is Status.OPTIMAL:
             text, status = f"acados status {code}", Status.ERROR
-        extra: dict[str, Any] = {"update": how, "acados_status": code}
+        extra: dict[str, Any] = {"update": how, "acados_status": code, "warm_start": warm_started}
+        self._answer = None
         if (how == "setup" or self._built_unreported) and self.build is not None:
             extra["build"] = dict(self.build.__dict__)  # the first solve reports a build done in prepare
         self._built_unreported = False
@@ -280,7 +295,20 @@ class AcadosLQBackend(Backend):
             x, y, z, z_box = self._unpack(problem)
             if np.all(np.isfinite(x)):
                 out.x, out.y, out.z, out.z_box = x, y, z, z_box
+                if qp_status == 0:
+                    self._answer = x
         return out
+
+    def _set_warm(self, warm: WarmStart | None) -> bool:
+        """HPIPM warm-started from acados' iterate iff ``warm`` is this solver's last answer
+        (module docstring); the option is set only when it changes. Returns whether."""
+        on = self.warm_start and warm is not None and self._answer is not None and warm.x is self._answer
+        mode = 2 if on else 0
+        if mode != self._warm_mode:
+            self._h.option("qp_warm_start", mode)
+            self._h.option("warm_start_first_qp", int(on))
+            self._warm_mode = mode
+        return on
 
     def _solve_again(self, problem: Any, warm: WarmStart | None, failed: str, iters: int,
                      setup_time: float, solve_time: float, extra: dict) -> RawSolution:

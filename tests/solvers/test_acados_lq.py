@@ -337,3 +337,37 @@ def test_a_qp_hpipm_fails_in_speed_mode_is_solved_again_by_a_robust_mode_solver(
         alone = s.solve(lq)
     assert alone.status is Status.INACCURATE and alone.message == "minimum step length"
     assert not alone.success("mid") and "fallback" not in alone.extra
+
+
+def test_hpipm_warm_starts_from_its_own_last_answer_only_and_answers_as_a_cold_solve():
+    """Along a short closed loop (the LMPC QPs of t5.1-spiral, N = 10, each next start the
+    plan's second state), a session warm-starts HPIPM from acados' iterate: the first solve,
+    a solve asked to start cold and one handed a guess from elsewhere are cold; every answer
+    equals Clarabel's on the sparse QP; the warm solves take fewer HPIPM iterations than
+    cold solves of the same QPs."""
+    from solvers.acados.lq_backend import AcadosLQBackend
+
+    inst = get_scenario("t5.1-spiral").build()
+    ocp = LQTracking(inst, 10)
+    x, lqs = inst.x0, []
+    for k in range(6):
+        lqs.append(ocp.lq_at(k, x))
+        x = reference(lqs[-1]).extra["X"][1] + ocp.x_trim
+    cold = Session("acados/hpipm", lambda n, p, t: AcadosLQBackend(n, p, t, warm_start=False),
+                   get_profile("mid"), None)
+    warm_its, cold_its = 0, 0
+    with session() as s, cold:
+        for k, lq in enumerate(lqs):
+            ref = reference(lq)
+            res, res_cold = s.solve(lq), cold.solve(lq)
+            assert res.extra["warm_start"] is (k > 0) and res_cold.extra["warm_start"] is False
+            assert_same(res, ref)
+            assert_same(res_cold, ref)
+            if k:
+                warm_its, cold_its = warm_its + res.iterations, cold_its + res_cold.iterations
+        assert warm_its < cold_its, (warm_its, cold_its)
+        assert s.solve(lqs[0], warm_start=False).extra["warm_start"] is False
+        assert s.solve(lqs[0], warm_start=reference(lqs[0])).extra["warm_start"] is False
+        again = s.solve(lqs[0])
+        assert again.extra["warm_start"] is True
+        assert_same(again, reference(lqs[0]))
