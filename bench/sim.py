@@ -4,6 +4,10 @@ Zero-order hold on the input, RK4 with substeps between control instants, rotor-
 saturation through the mixers, additive disturbances. Every step is recorded; a failing
 controller or a diverging plant ends the run with that status, never with an exception.
 
+Python's cyclic garbage collector is kept out of the timed control calls
+(:class:`_CollectorOutsideTheClock`): a collection that falls inside a call is timed as the
+controller's, whichever it is.
+
 Every step that solved something gets the suite's verdict (:func:`step_verdict`), kept
 apart from the solver's claim (``solve_status``): a step's solve is verified when every
 solve it made passes ``controller.accept`` (``problems.controllers.base.verified``:
@@ -13,6 +17,7 @@ x, a fallback.
 """
 from __future__ import annotations
 
+import gc
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -29,6 +34,35 @@ SOLVE_FIELDS = ("solve_time", "setup_time", "wall_time", "iterations", "primal_r
 VERIFIED, NO_SOLVE = "verified", "none"  # step verdicts besides the failure categories
 OPTIMAL_UNVERIFIED = "optimal_unverified"  # the solver claimed optimal, the suite's check refused it
 FALLBACK = "fallback"  # every solve passed, yet the controller applied a fallback input
+GC_EVERY = 50  # control steps between the loop's garbage collections (made between steps)
+
+
+class _CollectorOutsideTheClock:
+    """The closed loop's garbage collection, outside the timed control calls: on entry one
+    full collection, then everything alive frozen (``gc.freeze``: the setup's objects, never
+    traversed again) and automatic collection off; ``between_steps`` collects every
+    ``GC_EVERY`` steps, where no clock runs; on exit the objects are unfrozen and automatic
+    collection is as it was. Measured (t5.2-eight, ``nmpc_rti`` through
+    ``rti/acados/hpipm``, two controllers in one process): automatic generation-2
+    collections took 22 and 40 ms, the second inside a control call of 5 ms, which then
+    counted 46 ms; with this, no call over 16 ms after step 0 in 300 steps, and each
+    collection between steps about 2 ms."""
+
+    def __enter__(self) -> "_CollectorOutsideTheClock":
+        self.was_enabled = gc.isenabled()
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        return self
+
+    def between_steps(self, k: int) -> None:
+        if (k + 1) % GC_EVERY == 0:
+            gc.collect()
+
+    def __exit__(self, *exc: object) -> None:
+        gc.unfreeze()
+        if self.was_enabled:
+            gc.enable()
 
 
 @dataclass
@@ -108,43 +142,45 @@ def simulate(inst: ScenarioInstance, controller: Controller, *, substeps: int = 
     w = np.zeros(s.nw)
     x_ref, _ = inst.ref_window(0, K + 1)
     ref_pos = x_ref[:, 0:6:2]  # payload position (interleaved state: xP, dxP, yP, ...)
-    for k in range(K):
-        t = k * dt
-        t0 = time.perf_counter()
-        try:
-            out = controller(k, x)
-        except Exception as exc:  # recorded, never raised: one bad controller must not end a sweep
-            status, message, k_done = "error", f"step {k}: {type(exc).__name__}: {exc}", k
-            controller_tb = traceback.format_exc(limit=4)
-            message += "\n" + controller_tb
-            break
-        ctl_time[k] = time.perf_counter() - t0
-        U_cmd[k] = out.u
-        n_solves[k] = len(out.results)
-        _record_info(step_info, out.details(), k, K)  # deferred diagnostics: after the clock
-        verdicts[k] = step_verdict(controller, out)
-        if verdicts[k] != NO_SOLVE:
-            solves["verified"][k] = float(verdicts[k] == VERIFIED)
-        r = out.result
-        if r is not None:
-            status_list[k] = str(r.status)
-            for f in SOLVE_FIELDS:
-                v = getattr(r, f)
-                solves[f][k] = np.nan if v is None else v
-            # a step's solver time is the sum over its solves (ILQR iterates several)
-            solves["solve_time"][k] = sum(float(rr.solve_time) for rr in out.results)
-            solves["wall_time"][k] = sum(float(rr.wall_time) for rr in out.results)
-        u = inst.actuators.saturate(out.u) if saturate else out.u.copy()
-        w[:] = 0.0
-        for d in disturbances:
-            d.apply(t, u, w, s.n_quads)
-        U_app[k] = u
-        x = np.asarray(stepper(x, u, w, dt)).ravel()
-        X[k + 1] = x
-        why = domain_violation(s, x, u, w, ref_position=ref_pos[min(k + 1, len(ref_pos) - 1)], domain=domain)
-        if why is not None:
-            status, message, k_done = "diverged", f"left the model's domain at step {k + 1}: {why}", k + 1
-            break
+    with _CollectorOutsideTheClock() as collector:
+        for k in range(K):
+            t = k * dt
+            t0 = time.perf_counter()
+            try:
+                out = controller(k, x)
+            except Exception as exc:  # recorded, never raised: one bad controller must not end a sweep
+                status, message, k_done = "error", f"step {k}: {type(exc).__name__}: {exc}", k
+                controller_tb = traceback.format_exc(limit=4)
+                message += "\n" + controller_tb
+                break
+            ctl_time[k] = time.perf_counter() - t0
+            U_cmd[k] = out.u
+            n_solves[k] = len(out.results)
+            _record_info(step_info, out.details(), k, K)  # deferred diagnostics: after the clock
+            verdicts[k] = step_verdict(controller, out)
+            if verdicts[k] != NO_SOLVE:
+                solves["verified"][k] = float(verdicts[k] == VERIFIED)
+            r = out.result
+            if r is not None:
+                status_list[k] = str(r.status)
+                for f in SOLVE_FIELDS:
+                    v = getattr(r, f)
+                    solves[f][k] = np.nan if v is None else v
+                # a step's solver time is the sum over its solves (ILQR iterates several)
+                solves["solve_time"][k] = sum(float(rr.solve_time) for rr in out.results)
+                solves["wall_time"][k] = sum(float(rr.wall_time) for rr in out.results)
+            u = inst.actuators.saturate(out.u) if saturate else out.u.copy()
+            w[:] = 0.0
+            for d in disturbances:
+                d.apply(t, u, w, s.n_quads)
+            U_app[k] = u
+            x = np.asarray(stepper(x, u, w, dt)).ravel()
+            X[k + 1] = x
+            why = domain_violation(s, x, u, w, ref_position=ref_pos[min(k + 1, len(ref_pos) - 1)], domain=domain)
+            if why is not None:
+                status, message, k_done = "diverged", f"left the model's domain at step {k + 1}: {why}", k + 1
+                break
+            collector.between_steps(k)
     n = k_done  # steps with a recorded input
     t_axis = dt * np.arange(K + 1)
     return Trace(
