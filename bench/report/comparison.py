@@ -102,7 +102,7 @@ def _spec_but_repeat(r) -> str:
 def _name_variants(g: "pd.DataFrame") -> "pd.DataFrame":
     """Rows of one backend in one problem that are not repeats of each other (other options,
     substeps or time limit; a store that two sweeps wrote into) named apart by what differs,
-    "piqp [warm=none]", so that no table, profile or ranking merges or overwrites them
+    "piqp [warm_start=\"none\"]", so that no table, profile or ranking merges or overwrites them
     (``base_backend`` gives the backend back)."""
     names = g["backend"].fillna("")
     if not names.duplicated().any():
@@ -120,7 +120,7 @@ def _name_variants(g: "pd.DataFrame") -> "pd.DataFrame":
 
 
 def base_backend(name: str) -> str:
-    """A backend's registry name from a report label (``_name_variants``: "piqp [warm=none]")."""
+    """A backend's registry name from a report label (``_name_variants``: "piqp [warm_start=\"none\"]")."""
     return name.split(" [", 1)[0]
 
 

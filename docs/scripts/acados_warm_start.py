@@ -1,4 +1,4 @@
-"""acados/hpipm's HPIPM warm-started from acados' iterate against cold solves, paired.
+"""acados/hpipm's HPIPM warm-started from its previous QP solution against cold solves, paired.
 
     python docs/scripts/acados_warm_start.py CONTROLLER BACKEND SCENARIO STEPS [N]
     python docs/scripts/acados_warm_start.py lmpc acados/hpipm t5.1-eight 150
@@ -84,7 +84,8 @@ def main() -> None:
     ms = lambda v: f"{1e3 * v:.2f}"  # noqa: E731
     its = {s: np.median([q[0] for q in _QPS[s]]) for s in _QPS}
     print(f"{controller} {backend} {scenario} N = {spec.horizon} "
-          f"{steps} steps, medians over 10.. (warm / cold): step {ms(np.median(R[:, 0]))} / {ms(np.median(R[:, 1]))} ms, "
+          f"{steps} steps, medians over 10.. (warm / cold): step {ms(np.median(R[:, 0]))} / "
+          f"{ms(np.median(R[:, 1]))} ms, "
           f"paired ratio {np.median(R[:, 0] / R[:, 1]):.2f}; p95 {ms(np.percentile(R[:, 0], 95))} / "
           f"{ms(np.percentile(R[:, 1], 95))}; max {ms(R[:, 0].max())} / {ms(R[:, 1].max())}; solve "
           f"{ms(np.median(R[:, 2]))} / {ms(np.median(R[:, 3]))} (paired ratio {np.median(R[:, 2] / R[:, 3]):.2f}); "

@@ -34,10 +34,11 @@ step length" or NaN is solved again by a second solver generated as ``FALLBACK``
 
 Warm starts (``warm_starts = True``: a session hands each solve the previous answer): when
 the warm start is this solver's own last answer, and HPIPM solved that QP, HPIPM starts
-from acados' iterate, primal and dual (``qp_warm_start = 2``, and ``warm_start_first_qp``
-since the one QP of a real-time iteration is its first), else cold: the first solve, a
-new structure, after a failed QP, a warm start from elsewhere (not written into acados'
-iterate), or none asked for. ``extra["warm_start"]`` says which.
+from its previous QP solution, primal and dual, which acados keeps in the QP solver's
+memory (``qp_warm_start = 2``, and ``warm_start_first_qp`` since the one QP of a real-time
+iteration is its first); else it starts cold: the first solve, a new structure, after a
+failed QP, a warm start from elsewhere (acados 0.2.2 cannot be handed a QP solution), or
+none asked for. ``extra["warm_start"]`` says which.
 """
 from __future__ import annotations
 
@@ -300,7 +301,7 @@ class AcadosLQBackend(Backend):
         return out
 
     def _set_warm(self, warm: WarmStart | None) -> bool:
-        """HPIPM warm-started from acados' iterate iff ``warm`` is this solver's last answer
+        """HPIPM warm-started from its previous QP solution iff ``warm`` is this solver's last answer
         (module docstring); the option is set only when it changes. Returns whether."""
         on = self.warm_start and warm is not None and self._answer is not None and warm.x is self._answer
         mode = 2 if on else 0

@@ -341,7 +341,7 @@ def test_a_qp_hpipm_fails_in_speed_mode_is_solved_again_by_a_robust_mode_solver(
 
 def test_hpipm_warm_starts_from_its_own_last_answer_only_and_answers_as_a_cold_solve():
     """Along a short closed loop (the LMPC QPs of t5.1-spiral, N = 10, each next start the
-    plan's second state), a session warm-starts HPIPM from acados' iterate: the first solve,
+    plan's second state), a session warm-starts HPIPM from its previous QP solution: the first solve,
     a solve asked to start cold and one handed a guess from elsewhere are cold; every answer
     equals Clarabel's on the sparse QP; the warm solves take fewer HPIPM iterations than
     cold solves of the same QPs."""
