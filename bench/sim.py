@@ -38,19 +38,19 @@ GC_EVERY = 50  # control steps between the loop's garbage collections (made betw
 
 
 class _CollectorOutsideTheClock:
-    """The closed loop's garbage collection, outside the timed control calls: on entry one
-    full collection, then everything alive frozen (``gc.freeze``: the setup's objects, never
-    traversed again) and automatic collection off; ``between_steps`` collects every
-    ``GC_EVERY`` steps, where no clock runs; on exit the objects are unfrozen and automatic
-    collection is as it was. Measured (t5.2-eight, ``nmpc_rti`` through
-    ``rti/acados/hpipm``, two controllers in one process): automatic generation-2
-    collections took 22 and 40 ms, the second inside a control call of 5 ms, which then
-    counted 46 ms; with this, no call over 16 ms after step 0 in 300 steps, and each
-    collection between steps about 2 ms."""
+    """The closed loop's garbage collection, outside the timed control calls: on entry every
+    object is frozen (``gc.freeze``, a constant-time move: the setup's objects are never
+    traversed again; no full collection first, 47 ms in the process measured below, which
+    would count in the run's CPU-time budget) and automatic collection is off;
+    ``between_steps`` collects every ``GC_EVERY`` steps, where no clock runs; on exit the
+    objects are unfrozen and automatic collection is as it was. Measured (t5.2-eight,
+    ``nmpc_rti`` through ``rti/acados/hpipm``, two controllers in one process): automatic
+    generation-2 collections took 22 and 40 ms, the second inside a control call of 5 ms,
+    which then counted 46 ms; with this, no call over 16 ms after step 0 in 300 steps, and
+    each collection between steps about 2 ms."""
 
     def __enter__(self) -> "_CollectorOutsideTheClock":
         self.was_enabled = gc.isenabled()
-        gc.collect()
         gc.freeze()
         gc.disable()
         return self
