@@ -37,6 +37,14 @@ given :class:`~solvers.nlp.casadi_nlp.NLPWarmStart` in the OCP's layout (the con
 ``MultipleShootingOCP.shift`` of the previous solution), so a call's answer depends on its
 arguments only, as with the CasADi backends; a cold start is the OCP's rollout guess.
 
+HPIPM's warm start: once a call's QP was solved (HPIPM status 0), the next call's QPs
+start from the previous QP solution, primal and dual, which acados keeps in the QP solver's
+memory (``qp_warm_start = 2``, ``warm_start_first_qp = 1``); after a failed QP, and on the
+first call, they start cold. acados' own default is cold; set from the first call the warm
+start fails every QP (measured: HPIPM status 3, NaN, from the zero QP solution of a new
+solver, on every RTI step of t5.2-eight). ``solver_options`` naming either option take
+precedence (``{"qp_warm_start": 0}``: acados' default).
+
 Statuses: 0 success, 1 NaN (error), 2 iteration limit, 3 minimal step (inaccurate: the
 line search stalled), 4 QP failure (error); a Gauss-Newton step (RTI, initial plan)
 succeeds when its QP did (HPIPM status 0). ``stats["status"]`` carries the normalised
@@ -148,6 +156,10 @@ class AcadosNLPBackend:
         if self.cond_N is not None:
             build.check_cond_N(self.cond_N)  # (and against N in structure)
         self.extra = _check_options(self.kind, opts)
+        # HPIPM's warm start managed here unless the user set it (module docstring)
+        self._warm_managed = self.qp == "hpipm" and not {"qp_warm_start", "warm_start_first_qp"} & set(self.extra)
+        self._qp_solved = False  # the last call's QP was solved: the next one may start from it
+        self._warm_mode = 0
         self.tol = profile_tol(profile)
         self.build: Build | None = None
         self._ocp: MultipleShootingOCP | None = None
@@ -182,6 +194,7 @@ class AcadosNLPBackend:
                                           lambda name: _model_functions(name, ocp))
         self._solver = solver
         self._h = h = Handle(solver)
+        self._qp_solved, self._warm_mode = False, 0  # a new solver: no QP solution yet
         self._ocp, self._lay = ocp, _Layout.of(ocp)
         self._set_data(ocp)
         floor = COMP_FLOOR if self._lay.absent else 0.0
@@ -303,6 +316,7 @@ class AcadosNLPBackend:
         ocp = problem.ocp
         self._set_problem(problem)
         self._set_iterate(ocp, w0, lg0, lx0)
+        self._set_warm()
         t0 = time.perf_counter()
         code = self._h.solve()
         t1 = time.perf_counter()
@@ -319,8 +333,21 @@ class AcadosNLPBackend:
                  "t_wall_QP": h.stat_float("time_qp"), "t_wall_jacobian": h.stat_float("time_lin"),
                  "acados_time_tot": h.stat_float("time_tot"), "acados_status": code,
                  "qp_iter_count": int(np.sum(qp_iters)),
-                 "qp_status": int(table[qrow, -1]) if table.shape[1] > (self.kind == "sqp") else 0}
+                 "qp_status": int(table[qrow, -1]) if table.shape[1] > (self.kind == "sqp") else 0,
+                 "qp_warm_start": self._warm_mode > 0}
+        self._qp_solved = code != 1 and stats["qp_status"] == 0 and table.shape[1] > (self.kind == "sqp")
         return {"x": w, "lam_g": lam_g, "lam_x": lam_x}, stats
+
+    def _set_warm(self) -> None:
+        """HPIPM warm-started from the previous QP solution iff the last call's QP was solved
+        (module docstring); the options are set only when they change."""
+        if not self._warm_managed:
+            return
+        mode = 2 if self._qp_solved else 0
+        if mode != self._warm_mode:
+            self._h.option("qp_warm_start", mode)
+            self._h.option("warm_start_first_qp", int(mode > 0))
+            self._warm_mode = mode
 
     def solve(self, problem: OCPProblem, warm: NLPWarmStart | None) -> tuple[dict | None, dict, str | None]:
         """(solution, stats, error) of SQP to convergence from ``warm`` (None: the rollout

@@ -455,7 +455,8 @@ class NLPSession:
             extra["solver_inf_pr"] = float(its["inf_pr"][-1])
             extra["solver_inf_du"] = float(its["inf_du"][-1])
         for key in ("t_wall_QP", "t_wall_nlp_jac_fg", "t_wall_nlp_jac_g", "t_wall_nlp_hess_l",
-                    "t_wall_jacobian", "t_wall_lq", "qp_wall", "qp_path", "qp_iter_count", "t_proc_total"):
+                    "t_wall_jacobian", "t_wall_lq", "qp_wall", "qp_path", "qp_iter_count", "qp_warm_start",
+                    "t_proc_total"):
             if key in stats:
                 extra[key] = stats[key]
         if isinstance(stats.get("fatrop"), dict):

@@ -184,7 +184,7 @@ class LQStepBackend:
                  "return_status": f"{self.qp}: {res.status} {res.message}".strip(), "iter_count": 1,
                  "t_wall_total": t3 - t0, "t_wall_jacobian": t1 - t0, "t_wall_lq": t2 - t1,
                  "t_wall_QP": res.solve_time, "qp_wall": res.wall_time, "qp_iter_count": res.iterations,
-                 "qp_path": res.extra.get("path", ""),
+                 "qp_path": res.extra.get("path", ""), "qp_warm_start": bool(res.extra.get("warm_start")),
                  "qp_residuals": (res.primal_residual, res.dual_residual, res.duality_gap),
                  "qp_objective": res.objective}
         if sol is None:

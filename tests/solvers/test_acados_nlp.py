@@ -135,3 +135,28 @@ def test_statuses_and_refusals(model):
     with pytest.raises(ValueError, match=f"horizon N = {ocp.N} .*got {ocp.N + 1}"):  # acados would take it
         AcadosNLPBackend("acados/sqp_rti", profile, solver_options={"cond_N": ocp.N + 1}).structure(ocp)
     assert AcadosNLPBackend("acados/sqp", profile, solver_options={"cond_N": ocp.N}).structure(ocp)["cond_N"] == ocp.N
+
+
+def test_hpipm_starts_from_the_last_solved_qp_unless_the_user_sets_the_warm_start(model):
+    """acados' default starts every QP cold, and a warm start from a new solver's zero QP
+    solution fails (HPIPM: NaN); the backend warm-starts once a QP was solved. RTI steps from
+    the rollout: the first cold, the later warm, fewer QP iterations than with the user's
+    ``qp_warm_start = 0`` (acados' default), and both reach IPOPT's solution."""
+    ocp = planar_ocp(model=model)
+    prob = planar_problem(ocp)
+    ref = ipopt(prob)
+    x0, Xr, Ur = X0, prob.p[6:6 + 11 * 6].reshape(11, 6), prob.p[6 + 11 * 6:].reshape(10, 2)
+    its = {}
+    for label, options in (("managed", {}), ("cold", {"solver_options": {"qp_warm_start": 0}})):
+        warm, seen, total = NLPWarmStart(ocp.initial_guess(x0, Xr, Ur)), [], 0
+        with acados("acados/sqp_rti", ocp, **options) as s:
+            for _ in range(15):
+                res = s.rti_step(prob, warm)
+                assert res.success("mid"), res.message
+                seen.append(res.extra["qp_warm_start"])
+                total += res.extra["qp_iter_count"]
+                warm = NLPWarmStart(res.x, res.y, res.z_box)
+        assert_matches(res, ref, ocp)
+        assert seen == ([False] + [True] * 14 if label == "managed" else [False] * 15)
+        its[label] = total
+    assert its["managed"] < its["cold"], its
