@@ -35,7 +35,8 @@ converged problem and by the OCP's dual residual (tests/solvers/test_acados_nlp.
 Warm starts: every call sets the whole iterate (x, u, sl, su, pi, lam per stage) from the
 given :class:`~solvers.nlp.casadi_nlp.NLPWarmStart` in the OCP's layout (the controller's
 ``MultipleShootingOCP.shift`` of the previous solution), so a call's answer depends on its
-arguments only, as with the CasADi backends; a cold start is the OCP's rollout guess.
+arguments, as with the CasADi backends, up to the QP tolerance (HPIPM's own start, below, is
+the previous call's QP solution); a cold start is the OCP's rollout guess.
 
 HPIPM's warm start: once a call's QP was solved (HPIPM status 0), the next call's QPs
 start from the previous QP solution, primal and dual, which acados keeps in the QP solver's
