@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from bench.report.cells import _is_nan, _ms, excerpt, md_table
-from bench.report.comparison import _comparable, backend_kind
+from bench.report.comparison import _comparable, backend_kind, base_backend
 from bench.report.drawing import _Context
 from bench.report.runs import ACCURACY_FLOOR, _wall, accuracy, failure_fraction, succeeded
 from bench.report.thesis import thesis_verdicts
@@ -100,7 +100,9 @@ def section_summary(c: _Context) -> str:
         rows = []
         for ctrl, b in best.items():
             kinds = sorted({e["kind"] for e in b["ranked"]})
-            basis = (f"{len(b['ranked'])} backends, {b['runs']} runs on {b['problems']} problem"
+            n_b = len({base_backend(e["backend"]) for e in b["ranked"]})
+            setups = "" if n_b == len(b["ranked"]) else f" ({len(b['ranked'])} set-ups)"
+            basis = (f"{n_b} backends{setups}, {b['runs']} runs on {b['problems']} problem"
                      f"{'s' if b['problems'] > 1 else ''}" if b["compared"] else f"one backend, {b['runs']} runs")
             top = [_backend_cell(e) for e in b["ranked"][:TOP]]
             rows.append([ctrl, "/".join(k.upper() for k in kinds), basis] + top + [""] * (TOP - len(top)))

@@ -245,6 +245,13 @@ def test_a_repeated_run_is_one_problem_entry_with_median_times_and_its_worst_rep
     from bench.report import family, profile_ratios
 
     assert family("piqp [soft=false]") == "native QP"
+    from pathlib import Path
+
+    from bench.report import section_summary
+    from bench.report.drawing import _Context
+
+    summary = section_summary(_Context(None, df, groups, Path("."), 0, "", []))
+    assert "2 backends (3 set-ups), 7 runs on 1 problem" in summary
     assert set(profile_ratios(groups, lambda row: row["solve_wall_median"])) == set(g["backend"])
 
 
