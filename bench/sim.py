@@ -4,9 +4,9 @@ Zero-order hold on the input, RK4 with substeps between control instants, rotor-
 saturation through the mixers, additive disturbances. Every step is recorded; a failing
 controller or a diverging plant ends the run with that status, never with an exception.
 
-Python's cyclic garbage collector is kept out of the timed control calls
-(:class:`_CollectorOutsideTheClock`): a collection that falls inside a call is timed as the
-controller's, whichever it is.
+Python's cyclic garbage collector never traverses the setup's objects during the loop
+(:class:`_SetupFrozen`): a collection that falls inside a control call is timed as the
+controller's, whichever it is, and a full one of that heap took tens of milliseconds.
 
 Every step that solved something gets the suite's verdict (:func:`step_verdict`), kept
 apart from the solver's claim (``solve_status``): a step's solve is verified when every
@@ -34,35 +34,25 @@ SOLVE_FIELDS = ("solve_time", "setup_time", "wall_time", "iterations", "primal_r
 VERIFIED, NO_SOLVE = "verified", "none"  # step verdicts besides the failure categories
 OPTIMAL_UNVERIFIED = "optimal_unverified"  # the solver claimed optimal, the suite's check refused it
 FALLBACK = "fallback"  # every solve passed, yet the controller applied a fallback input
-GC_EVERY = 50  # control steps between the loop's garbage collections (made between steps)
 
 
-class _CollectorOutsideTheClock:
-    """The closed loop's garbage collection, outside the timed control calls: on entry every
-    object is frozen (``gc.freeze``, a constant-time move: the setup's objects are never
-    traversed again; no full collection first, 47 ms in the process measured below, which
-    would count in the run's CPU-time budget) and automatic collection is off;
-    ``between_steps`` collects every ``GC_EVERY`` steps, where no clock runs; on exit the
-    objects are unfrozen and automatic collection is as it was. Measured (t5.2-eight,
-    ``nmpc_rti`` through ``rti/acados/hpipm``, two controllers in one process): automatic
-    generation-2 collections took 22 and 40 ms, the second inside a control call of 5 ms,
-    which then counted 46 ms; with this, no call over 16 ms after step 0 in 300 steps, and
-    each collection between steps about 2 ms."""
+class _SetupFrozen:
+    """The closed loop with every object alive at its start frozen (``gc.freeze``, a
+    constant-time move; ``gc.unfreeze`` on exit, also when a controller raises), so that
+    the cyclic garbage collector, left running, never traverses the setup's objects (CasADi's,
+    the generated solvers', the stores') inside a timed control call. Measured (t5.2-eight,
+    ``nmpc_rti`` through ``rti/acados/hpipm``, two controllers in one process): generation-2
+    collections of that heap took 22 and 40 ms, the second inside a control call of 5 ms,
+    which then counted 46 ms. Frozen, one controller, 300 steps through ``simulate``: 39
+    collections of at most 0.33 ms (not frozen: 40 of at most 1.7 ms). Collection stays on,
+    so that the loop's own garbage does not pile up."""
 
-    def __enter__(self) -> "_CollectorOutsideTheClock":
-        self.was_enabled = gc.isenabled()
+    def __enter__(self) -> "_SetupFrozen":
         gc.freeze()
-        gc.disable()
         return self
-
-    def between_steps(self, k: int) -> None:
-        if (k + 1) % GC_EVERY == 0:
-            gc.collect()
 
     def __exit__(self, *exc: object) -> None:
         gc.unfreeze()
-        if self.was_enabled:
-            gc.enable()
 
 
 @dataclass
@@ -142,7 +132,7 @@ def simulate(inst: ScenarioInstance, controller: Controller, *, substeps: int = 
     w = np.zeros(s.nw)
     x_ref, _ = inst.ref_window(0, K + 1)
     ref_pos = x_ref[:, 0:6:2]  # payload position (interleaved state: xP, dxP, yP, ...)
-    with _CollectorOutsideTheClock() as collector:
+    with _SetupFrozen():
         for k in range(K):
             t = k * dt
             t0 = time.perf_counter()
@@ -180,7 +170,6 @@ def simulate(inst: ScenarioInstance, controller: Controller, *, substeps: int = 
             if why is not None:
                 status, message, k_done = "diverged", f"left the model's domain at step {k + 1}: {why}", k + 1
                 break
-            collector.between_steps(k)
     n = k_done  # steps with a recorded input
     t_axis = dt * np.arange(K + 1)
     return Trace(

@@ -1,10 +1,9 @@
-"""The closed loop keeps Python's cyclic garbage collector out of the timed control calls
-(``bench.sim._CollectorOutsideTheClock``): no automatic collection during a call, the
-garbage collected between steps, and the collector left as it was found."""
+"""The closed loop freezes the objects alive at its start (``bench.sim._SetupFrozen``), so
+that the cyclic garbage collector never traverses the setup's heap inside a timed control
+call, and leaves the collector as it found it."""
 from __future__ import annotations
 
 import gc
-import weakref
 
 import pytest
 
@@ -13,23 +12,15 @@ from problems.controllers import make_controller
 from problems.scenarios import get_scenario
 
 
-class _Cycle:
-    """An object in a reference cycle: only the cyclic collector frees it."""
-
-    def __init__(self) -> None:
-        self.me = self
-
-
 @pytest.fixture
 def probe():
-    """A PD controller that records, per call, whether automatic collection was on and a
-    weak reference to a cycle it leaves behind."""
+    """A PD controller that records, per call, the frozen count and whether collection is on."""
     ctl = make_controller("pd", get_scenario("t4.3-eight").build())
-    seen: list[tuple[bool, weakref.ref]] = []
+    seen: list[tuple[int, bool]] = []
     control = ctl.control
 
     def recording(k, x):
-        seen.append((gc.isenabled(), weakref.ref(_Cycle())))
+        seen.append((gc.get_freeze_count(), gc.isenabled()))
         return control(k, x)
 
     ctl.control = recording
@@ -37,25 +28,21 @@ def probe():
 
 
 @pytest.mark.parametrize("enabled", [True, False])
-def test_no_automatic_collection_inside_a_control_call_and_the_collector_restored(probe, enabled):
+def test_the_setup_is_frozen_during_the_calls_and_the_collector_restored(probe, enabled):
     ctl, seen = probe
     was = gc.isenabled()
     (gc.enable if enabled else gc.disable)()
     try:
-        trace = sim.simulate(get_scenario("t4.3-eight").build(), ctl, n_steps=2 * sim.GC_EVERY + 5)
+        alive = len(gc.get_objects())  # what the loop finds (the controller, the scenario, ...)
+        trace = sim.simulate(get_scenario("t4.3-eight").build(), ctl, n_steps=20)
         assert gc.isenabled() is enabled and gc.get_freeze_count() == 0
     finally:
         (gc.enable if was else gc.disable)()
-    assert trace.status == "completed" and len(seen) == 2 * sim.GC_EVERY + 5
-    assert not any(on for on, _ in seen)
-    # the cycles of the first 2 * GC_EVERY steps were collected between steps, inside the loop
-    # (after it, nothing else has collected them when automatic collection is off)
-    assert all(ref() is None for _, ref in seen[:2 * sim.GC_EVERY])
-    if not enabled:
-        assert any(ref() is not None for _, ref in seen[2 * sim.GC_EVERY:])
+    assert trace.status == "completed" and len(seen) == 20
+    assert all(frozen >= alive and on is enabled for frozen, on in seen)
 
 
-def test_a_controller_that_raises_leaves_the_collector_as_it_was(probe):
+def test_a_controller_that_raises_leaves_nothing_frozen(probe):
     ctl, _ = probe
     ctl.control = lambda k, x: 1 / 0
     trace = sim.simulate(get_scenario("t4.3-eight").build(), ctl, n_steps=3)
