@@ -34,7 +34,7 @@ def _step_series(store: Store, row) -> np.ndarray | None:
     if isinstance(ids, tuple) and len(ids) > 1:
         runs = [_run_series(store, i) for i in ids]
         if all(v is not None for v in runs) and len({v.size for v in runs}) == 1:
-            with np.errstate(all="ignore"), warnings.catch_warnings():
+            with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)  # a step no repeat timed: NaN
                 return np.nanmedian(np.vstack(runs), axis=0)
     return _run_series(store, row["run_id"])

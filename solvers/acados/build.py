@@ -309,6 +309,7 @@ class Handle:
         self._dbl = np.zeros(1)
         self._stage_calls: dict = {}
         self.N = s.N
+        self.warm = False  # HPIPM's start (warm_start): a new solver starts cold, acados' default
 
     def dim(self, stage: int, field: str) -> int:
         """A dimension of one stage (``ocp_nlp_dims_get_from_attr``: "x", "u", "lbx", ...)."""
@@ -398,6 +399,16 @@ class Handle:
             return
         v = c_int(value) if isinstance(value, (int, np.integer)) and not isinstance(value, bool) else c_double(value)
         self._opt(self._cfg, self.solver.nlp_opts, field.encode(), cast(byref(v), c_void_p))
+
+    def warm_start(self, on: bool) -> None:
+        """HPIPM's start for the next solves: its previous QP solution, primal and dual, which
+        acados keeps in the QP solver's memory (``qp_warm_start = 2``, and
+        ``warm_start_first_qp``, without which the first QP of a call, the only one of a
+        real-time iteration, stays cold), or cold (acados' default); set only when it changes."""
+        if on != self.warm:
+            self.option("qp_warm_start", 2 if on else 0)
+            self.option("warm_start_first_qp", int(on))
+            self.warm = on
 
     def solve(self) -> int:
         """One acados solve, its C messages to stdout (e.g. "maximum iterations reached",

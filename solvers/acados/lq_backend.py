@@ -105,7 +105,6 @@ class AcadosLQBackend(Backend):
         self._fallback: AcadosLQBackend | None = None  # the FALLBACK solver (prepare or first use)
         self.warm_start = warm_start
         self._answer: np.ndarray | None = None  # x of the last answer HPIPM solved (identity)
-        self._warm_mode = 0  # the generated solver's qp_warm_start (0 when generated)
 
     # ------------------------------------------------------------------ structure and data
     def _prepare(self, lq: Any) -> str:
@@ -124,7 +123,7 @@ class AcadosLQBackend(Backend):
             solver, self.build = build.solver(st, lambda name: _acados_ocp(name, form, st),
                                               lambda name: _model_functions(name, form))
             self._solver, self._h, self._form, self._dyn = solver, Handle(solver), form, None
-            self._answer, self._warm_mode = None, 0  # a new solver: a new iterate
+            self._answer = None  # a new solver: no QP solution yet
             self._set_options(form)
             lam = [self._h.dim(k, "lam") for k in range(lq.N + 1)]
             if lam != [form.lam_size(k) for k in range(lq.N + 1)]:
@@ -301,14 +300,10 @@ class AcadosLQBackend(Backend):
         return out
 
     def _set_warm(self, warm: WarmStart | None) -> bool:
-        """HPIPM warm-started from its previous QP solution iff ``warm`` is this solver's last answer
-        (module docstring); the option is set only when it changes. Returns whether."""
+        """HPIPM warm-started from its previous QP solution iff ``warm`` is this solver's last
+        answer (module docstring). Returns whether."""
         on = self.warm_start and warm is not None and self._answer is not None and warm.x is self._answer
-        mode = 2 if on else 0
-        if mode != self._warm_mode:
-            self._h.option("qp_warm_start", mode)
-            self._h.option("warm_start_first_qp", int(on))
-            self._warm_mode = mode
+        self._h.warm_start(on)
         return on
 
     def _solve_again(self, problem: Any, warm: WarmStart | None, failed: str, iters: int,

@@ -160,7 +160,6 @@ class AcadosNLPBackend:
         # HPIPM's warm start managed here unless the user set it (module docstring)
         self._warm_managed = self.qp == "hpipm" and not {"qp_warm_start", "warm_start_first_qp"} & set(self.extra)
         self._qp_solved = False  # the last call's QP was solved: the next one may start from it
-        self._warm_mode = 0
         self.tol = profile_tol(profile)
         self.build: Build | None = None
         self._ocp: MultipleShootingOCP | None = None
@@ -195,7 +194,7 @@ class AcadosNLPBackend:
                                           lambda name: _model_functions(name, ocp))
         self._solver = solver
         self._h = h = Handle(solver)
-        self._qp_solved, self._warm_mode = False, 0  # a new solver: no QP solution yet
+        self._qp_solved = False  # a new solver: no QP solution yet
         self._ocp, self._lay = ocp, _Layout.of(ocp)
         self._set_data(ocp)
         floor = COMP_FLOOR if self._lay.absent else 0.0
@@ -335,20 +334,15 @@ class AcadosNLPBackend:
                  "acados_time_tot": h.stat_float("time_tot"), "acados_status": code,
                  "qp_iter_count": int(np.sum(qp_iters)),
                  "qp_status": int(table[qrow, -1]) if table.shape[1] > (self.kind == "sqp") else 0,
-                 "qp_warm_start": self._warm_mode > 0}
+                 "qp_warm_start": h.warm if self._warm_managed else bool(self.extra.get("qp_warm_start"))}
         self._qp_solved = code != 1 and stats["qp_status"] == 0 and table.shape[1] > (self.kind == "sqp")
         return {"x": w, "lam_g": lam_g, "lam_x": lam_x}, stats
 
     def _set_warm(self) -> None:
         """HPIPM warm-started from the previous QP solution iff the last call's QP was solved
-        (module docstring); the options are set only when they change."""
-        if not self._warm_managed:
-            return
-        mode = 2 if self._qp_solved else 0
-        if mode != self._warm_mode:
-            self._h.option("qp_warm_start", mode)
-            self._h.option("warm_start_first_qp", int(mode > 0))
-            self._warm_mode = mode
+        (module docstring), unless the user set the warm start."""
+        if self._warm_managed:
+            self._h.warm_start(self._qp_solved)
 
     def solve(self, problem: OCPProblem, warm: NLPWarmStart | None) -> tuple[dict | None, dict, str | None]:
         """(solution, stats, error) of SQP to convergence from ``warm`` (None: the rollout
