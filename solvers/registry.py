@@ -100,6 +100,15 @@ def family_backends(prefix: str, kind: str = "qp") -> dict[str, Factory]:
     return dict(_family(prefix, kind))
 
 
+def provides(name: str) -> bool:
+    """Whether ``name`` is registered or its family (read from its prefix) provides it here,
+    without listing the other families: a family's ``backends()`` asks this of the backends
+    it builds on (``riccati+<qp>``), which :func:`factory`'s error for a missing name,
+    listing every family, would ask again."""
+    prefix = _prefix(name)
+    return name in _registered or name in _family(prefix) or name in _family(prefix, "nlp")
+
+
 def available_backends(kind: str = "qp") -> list[str]:
     """Every backend name of ``kind`` that is installed and works here, then registered ones:
     "qp" (the default: QP and LQ backends, what QP callers iterate over), "nlp"

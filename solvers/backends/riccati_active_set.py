@@ -224,8 +224,10 @@ class _DualActiveSet:
     simplex step); without such a row the dual is unbounded and the hard rows infeasible.
     """
 
-    def __init__(self, rows: _Rows, responses: _Responses, factor: Any, eps: float) -> None:
+    def __init__(self, rows: _Rows, responses: _Responses, factor: Any, eps: float,
+                 max_iter: int = MAX_ITER) -> None:
         self.rows, self.responses, self.factor, self.eps = rows, responses, factor, eps
+        self.max_iter = max_iter
 
     def solve(self, v0: np.ndarray, mu: np.ndarray) -> tuple[np.ndarray, int] | str:
         """(mu, iterations) from the dual-feasible start ``mu`` (>= 0), or why it stopped."""
@@ -239,7 +241,7 @@ class _DualActiveSet:
         fresh = np.zeros(rows.n, bool)  # rows freed by the last full step
         v = v0
         single = False
-        for it in range(1, MAX_ITER + 1):
+        for it in range(1, self.max_iter + 1):
             F, C = np.flatnonzero(free), np.flatnonzero(cap)
             if F.size + C.size > MAX_ROWS:
                 return f"active set: {F.size + C.size} rows in the working set (> {MAX_ROWS})"
@@ -299,7 +301,7 @@ class _DualActiveSet:
             fresh = viol
             free |= viol | release
             cap &= ~release
-        return f"active set: no convergence in {MAX_ITER} iterations"
+        return f"active set: no convergence in {self.max_iter} iterations"
 
     @staticmethod
     def _one_fresh(free: np.ndarray, fresh: np.ndarray, v: np.ndarray) -> bool:

@@ -18,13 +18,19 @@ and tries three paths, cheapest first, recording the one taken in ``extra["path"
    a |W| x |W| system on the working set.
    It starts from the previous solve's multipliers moved one stage earlier (the receding
    horizon). The answer is one more affine pass with the linear cost ``q + sum mu_i g_i``,
-   exact up to round-off. More than ``MAX_ITER`` iterations, more than ``MAX_ROWS`` rows
-   in the working set, an unbounded dual, or a cold start (no previous answer) with more
-   than ``COLD_ROWS`` violated rows end the path.
-3. ``"qp"``: the named QP backend in a sub-session opened once (``Session``), on the
-   same LQ problem, warm-started as that backend is by default; its answer is returned
-   unchanged (status, point, multipliers, iterations), ``extra["reason"]`` says why the
-   Riccati paths did not answer.
+   exact up to round-off. A start with more rows violated (cold) or in play (warm) than
+   the QP backend's :class:`Limits` allow, more than its ``max_iter`` iterations, more
+   than ``MAX_ROWS`` rows in the working set, or an unbounded dual end the path.
+3. ``"qp"``: the named QP backend in a sub-session opened once (``Session``; built in
+   :meth:`~RiccatiScreenBackend.prepare` where it has a build), on the same LQ problem,
+   warm-started from the start this backend is handed (by default its session's last
+   answer); its answer is returned unchanged (status, point, multipliers, iterations)
+   and judged once, by this backend's session (the sub-session converts and calls:
+   ``Session.answer``); ``extra["reason"]`` says why the Riccati paths did not answer.
+   ``riccati+acados/hpipm`` also hands over a warm start with more than 2.56 rows in play
+   per stage (128 at N = 50): HPIPM's interior point solves such a QP in a few
+   milliseconds, where the active set takes about one iteration per row that enters or
+   leaves.
 
 Answers of paths 1 and 2 are returned in the sparse QP form's variables and multipliers
 (qpsolvers' conventions, as ``riccati_backend`` and ``hpipm_ocp`` do), so the session
@@ -53,11 +59,42 @@ from .riccati_active_set import (CACHE_BYTES, MAX_ITER, MAX_ROWS, _DualActiveSet
 
 #: QP backends offered as ``riccati+<name>`` by :func:`backends` (any sparse-form or
 #: LQ-native backend works through :func:`solvers.registry.register`).
-QP_BACKENDS = ("piqp", "clarabel", "osqp")
-#: Without a previous answer to start from, more violated rows than this go to the QP
-#: backend at once (measured: the spiral's far start, N = 50, 200 rows violated, took the
-#: active set more than 200 iterations; its answer then seeds the next step)
-COLD_ROWS = 64
+QP_BACKENDS = ("piqp", "clarabel", "osqp", "acados/hpipm")
+
+
+@dataclass(frozen=True)
+class Limits:
+    """When the active set hands a problem to the QP backend. The active set's cost grows
+    with the rows that enter or leave its working set (about one iteration each, one
+    response per new row); an interior-point QP's hardly does. So the limits depend on what
+    the QP backend costs:
+
+    - ``cold_rows``: a start without a previous answer with more rows violated by the
+      screen's point (rows to bring in, whatever the horizon);
+    - ``warm_rows_per_stage``: a warm start with more rows in play (the starting working
+      set and the rows the screen's point violates) per stage of the horizon (None: no
+      limit). How much of the plan is constrained tells a plan that is being remade from
+      one that moves on. Measured with riccati+piqp (no warm limit): over the first 600
+      steps of t5.2-spiral's LMPC (N = 50), 117 warm starts had more than 2.56 rows in play
+      per stage and took a median of 42 iterations (18 stopped at 150), 43 had at most 0.3
+      and took 2; on t5.1-eight at N = 900, 0.3-1 per stage and 11 iterations;
+    - ``max_iter``: iterations."""
+
+    cold_rows: int = 64
+    warm_rows_per_stage: float | None = None
+    max_iter: int = MAX_ITER
+
+
+#: Limits per QP backend ("" for the others). PIQP, Clarabel, OSQP: the spiral's far start
+#: (N = 50, 200 rows violated) took the active set more than 200 iterations cold, so such
+#: starts go to the QP, whose answer seeds the next step; warm starts have no row limit
+#: (64 rows at N = 50 made riccati+piqp's mean step 1.66 / 1.36 times longer over 600 steps
+#: of the t5.2-spiral / -eight LMPC loops). acados/hpipm answers those QPs in
+#: milliseconds: with warm starts limited to 64 rows at N = 50 the LMPC's mean step was
+#: 0.46 / 0.43 of the unlimited one's, the p95 0.28 / 0.19; over 1500 steps 64 and 128
+#: rows gave the same LMPC step, and the RTI's p95 was lower with 128 to 250
+#: (docs/performance.md, "riccati+acados/hpipm"). 128 rows at N = 50 are 2.56 per stage.
+LIMITS = {"": Limits(), "acados/hpipm": Limits(warm_rows_per_stage=2.56)}
 NEAR = 1e-4  # a QP answer's row within this of its bound seeds the next active set
 #: Rows count as satisfied up to this (or profile.tol / 100 if smaller). Not the profile's
 #: tolerance: a point within a loose tolerance of every row passes verification yet can
@@ -127,11 +164,17 @@ class RiccatiScreenBackend(Backend):
                              "(pick a sparse QP backend, e.g. riccati+piqp)")
         self.warm_starts = self.sub.warm_starts
         self.eps = min(profile.tol / 100, EPS)
+        self.limits = LIMITS.get(sub, LIMITS[""])
         self._factor: Any = None
         self._structure: _Structure | None = None
         self._responses: _Responses | None = None
         self._mu: np.ndarray | None = None  # the last answer's row multipliers
         self._x0: np.ndarray | None = None  # and its initial state
+
+    def prepare(self, problem: Any) -> None:
+        """The QP backend's build (acados' generated solver) before the first solve, so that
+        it falls in the caller's setup, not in the first step that takes the QP path."""
+        self.sub.prepare(problem)
 
     def close(self) -> None:
         """Close the QP backend's sub-session."""
@@ -186,7 +229,7 @@ class RiccatiScreenBackend(Backend):
                 path, iters = "screen", 0
             else:
                 path = "active_set"
-                found = self._active_set(v0, lq.x0)
+                found = self._active_set(v0, lq.x0, lq.N)
                 if isinstance(found, str):
                     reason = found
                 else:
@@ -213,16 +256,17 @@ class RiccatiScreenBackend(Backend):
         usable = warm is not None and st is not None and warm.x.shape == (st.n_vars,)
         start = (QPResult(backend=self.name, status=Status.OPTIMAL, found=True, x=warm.x, y=warm.y,
                           z=warm.z, z_box=warm.z_box) if usable else False)
-        res = self.sub.solve(problem, warm_start=start)
-        self._mu, self._x0 = self._multipliers(res, problem.x0), np.array(problem.x0, float)
-        extra.update(res.extra)
+        raw = self.sub.answer(problem, warm_start=start)  # judged once, by this backend's session
+        self._mu, self._x0 = self._multipliers(raw, problem.x0), np.array(problem.x0, float)
+        extra.update(raw.extra)
         extra.update(path="qp", reason=reason)
-        return RawSolution(res.status, x=res.x, y=res.y, z=res.z, z_box=res.z_box,
-                           iterations=res.iterations, setup_time=setup + res.setup_time,
-                           solve_time=work + res.solve_time, message=res.message, extra=extra)
+        raw.setup_time += setup
+        raw.solve_time += work
+        raw.extra = extra
+        return raw
 
     # ---------------------------------------------------------------- active set
-    def _active_set(self, v0: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, int] | str:
+    def _active_set(self, v0: np.ndarray, x0: np.ndarray, N: int) -> tuple[np.ndarray, int] | str:
         """Row multipliers and iteration count of the dual active-set method from the
         previous solve's multipliers, or why it stopped. The start: moved one stage earlier
         when the initial state changed (the receding horizon moved: MPC, RTI), as they were
@@ -231,22 +275,27 @@ class RiccatiScreenBackend(Backend):
         rows = self._structure.rows
         start = np.zeros(rows.n)
         prev = self._mu
-        if prev is not None and prev.shape == start.shape:
+        limits = self.limits
+        if prev is None or prev.shape != start.shape:  # cold
+            n = int(np.count_nonzero(v0 > self.eps))
+            if n > limits.cold_rows:
+                return f"active set: cold start with {n} rows violated (> {limits.cold_rows})"
+        else:
             if self._x0 is not None and np.array_equal(self._x0, x0):
                 start[:] = prev
             else:
                 e = rows.earlier
                 start[e[e >= 0]] = prev[e >= 0]
-        else:
-            n_viol = int(np.count_nonzero(v0 > self.eps))
-            if n_viol > COLD_ROWS:
-                return f"active set: cold start with {n_viol} rows violated (> {COLD_ROWS})"
-        found = _DualActiveSet(rows, self._responses, self._factor, self.eps).solve(v0, start)
+            if limits.warm_rows_per_stage is not None:
+                n, limit = int(np.count_nonzero((start > 0) | (v0 > self.eps))), limits.warm_rows_per_stage * N
+                if n > limit:
+                    return f"active set: start with {n} rows in play over {N} stages (> {limit:g})"
+        found = _DualActiveSet(rows, self._responses, self._factor, self.eps, limits.max_iter).solve(v0, start)
         if not isinstance(found, str):
             self._mu = found[0]
         return found
 
-    def _multipliers(self, res: QPResult, x0: np.ndarray) -> np.ndarray | None:
+    def _multipliers(self, res: RawSolution, x0: np.ndarray) -> np.ndarray | None:
         """The row multipliers of a sparse-form QP answer (>= 0; the warm start of the
         next active-set solve), None without one."""
         st = self._structure
@@ -303,13 +352,6 @@ class RiccatiScreenBackend(Backend):
 
 def backends() -> dict[str, type[Backend]]:
     """``riccati+<qp>`` for each QP backend of ``QP_BACKENDS`` that is installed here."""
-    from ..registry import factory
+    from ..registry import provides
 
-    out: dict[str, type[Backend]] = {}
-    for b in QP_BACKENDS:
-        try:
-            factory(b)
-        except ValueError:  # not installed here
-            continue
-        out[f"riccati+{b}"] = RiccatiScreenBackend
-    return out
+    return {f"riccati+{b}": RiccatiScreenBackend for b in QP_BACKENDS if provides(b)}

@@ -170,6 +170,17 @@ class Session:
             callback(self, problem, result)
         return result
 
+    def answer(self, problem: Any, warm_start: QPResult | np.ndarray | bool | None = None) -> RawSolution:
+        """The backend's own answer to ``problem``, not judged: for a backend that hands a
+        problem on to this session and returns the answer as its own (``riccati+<qp>``'s
+        QP path), so that its caller's session judges it once. Validated and converted as
+        :meth:`solve` does (an LQ problem for a QP backend in its ``lq_form``); the point is
+        in that form's variables; no default warm start (pass one); observers are not told."""
+        prep = self._prepare(problem)
+        if prep.refused:
+            return RawSolution(Status.ERROR, message=prep.refused)
+        return self._call(prep.payload, self._warm_start(warm_start, prep.qp))[0]
+
     def prepare(self, problem: Any) -> float:
         """Let the backend build what depends on ``problem``'s structure now (acados'
         generated solver), before the first solve; the seconds it took. A failure is not

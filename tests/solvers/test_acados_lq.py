@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -371,3 +372,31 @@ def test_hpipm_warm_starts_from_its_own_last_answer_only_and_answers_as_a_cold_s
         again = s.solve(lqs[0])
         assert again.extra["warm_start"] is True
         assert_same(again, reference(lqs[0]))
+
+
+def test_riccati_hands_a_start_with_many_rows_to_acados_built_in_prepare():
+    """``riccati+acados/hpipm``: prepare builds the acados solver of its QP path (so the
+    first step that takes the path only sets values), and a cold start with more rows
+    violated than its limits allow (t5.2-spiral's far start, N = 50, the Table 5.2 options)
+    goes to acados/hpipm, whose answer it returns unchanged: the same point and
+    iterations as a session of acados/hpipm alone, and Clarabel's optimum."""
+    from problems.scenarios.ch5 import T52_CONTROLLER_OPTIONS
+    from solvers.acados.lq_backend import AcadosLQBackend
+    from solvers.backends.riccati_screen import LIMITS, RiccatiScreenBackend
+
+    inst = get_scenario("t5.2-spiral").build()
+    opts = {k: v for k, v in T52_CONTROLLER_OPTIONS["lmpc"].items() if k in ("tension_floor", "tension_rows")}
+    lq = LQTracking(inst, 50, **opts).lq_at(0, inst.x0)
+    with Session("riccati+acados/hpipm", RiccatiScreenBackend, get_profile("mid"), None) as s:
+        s.prepare(lq)
+        assert s._backend.sub._backend._h is not None  # built before the first solve
+        res = s.solve(lq)
+    with Session("acados/hpipm", AcadosLQBackend, get_profile("mid"), None) as s:
+        alone = s.solve(lq)
+    limit = LIMITS["acados/hpipm"].cold_rows
+    assert res.extra["path"] == "qp" and res.extra["update"] == "vectors"
+    found = re.fullmatch(rf"active set: cold start with (\d+) rows violated \(> {limit}\)", res.extra["reason"])
+    assert found and int(found.group(1)) > limit, res.extra["reason"]
+    assert res.iterations == alone.iterations
+    np.testing.assert_array_equal(res.x, alone.x)
+    assert_same(res, reference(lq))

@@ -191,6 +191,29 @@ def test_session_observers_see_every_solve_and_are_removed_on_exit():
     assert seen[0][0] is s and seen[0][1] is qp and seen[0][2] is first
 
 
+def test_answer_is_the_backends_own_unjudged_and_validated_as_solve_is():
+    """Session.answer (a backend handing a problem on, as riccati+<qp> does): the same
+    point and iterations as solve, no verdict (a RawSolution: no residuals), no observer
+    told, no default warm start; bad input raises as in solve, and a refused problem is an
+    error answer."""
+    from solvers.backends import RawSolution, add_observer
+
+    lq = LQData(A=np.eye(2), B=np.ones((2, 1)), Q=np.eye(2), R=np.eye(1), x0=np.ones(2), N=3)
+    seen = []
+    with open_session("clarabel") as s, add_observer(lambda *a: seen.append(a)):
+        raw = s.answer(lq)
+        assert seen == []
+        res = s.solve(lq)
+        with pytest.raises(ValueError, match="cannot solve a str"):
+            s.answer("not a problem")
+    assert isinstance(raw, RawSolution) and not hasattr(raw, "primal_residual")
+    np.testing.assert_array_equal(raw.x, res.x)
+    assert raw.iterations == res.iterations and raw.status is res.status
+    with open_session("riccati") as s:  # an LQ backend refuses a plain QP
+        refused = s.answer(lq.compile("sparse").problem())
+    assert refused.status is Status.ERROR and "LQ optimal control problems" in refused.message
+
+
 def test_prepare_hands_the_backend_the_solve_payload_and_keeps_its_failure_for_the_solve():
     """Session.prepare gives the backend's ``prepare`` what ``solve`` would get (here the
     qpsolvers.Problem of the LQ's sparse form); a prepare that raises does not raise, and

@@ -193,3 +193,24 @@ def test_every_family_of_the_table_is_known_installed_or_not(prefix):
     assert any(_matches(p, f"{prefix}/x") or _matches(p, prefix) or p.startswith(prefix)
                for p in _timing_patterns()), (
         f"backend family {prefix!r} has no row in the solve_time table of solvers/types.py")
+
+
+def test_backends_built_on_a_family_that_is_not_set_up_are_not_listed(tmp_path):
+    """With acados not set up (an empty cache), the registry lists every other backend and
+    no ``riccati+acados/hpipm``, and asking for it is the usual "unknown backend" error.
+    (A family's listing asks whether the backends it builds on exist; asking through
+    ``factory``, whose error lists every family, recursed without end.) A fresh process:
+    the registry caches its listings."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("from solvers.registry import available_backends, factory\n"
+            "names = available_backends('all')\n"
+            "assert 'riccati+piqp' in names and not [n for n in names if 'acados' in n], names\n"
+            "try:\n    factory('riccati+acados/hpipm')\nexcept ValueError as exc:\n"
+            "    assert 'unknown backend' in str(exc), exc\nelse:\n    raise SystemExit('listed')\n")
+    root = Path(__file__).resolve().parent.parent.parent
+    env = dict(os.environ, CABLEBENCH_CACHE=str(tmp_path), PYTHONPATH=str(root))
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
+    assert run.returncode == 0, run.stderr[-3000:]

@@ -7,6 +7,7 @@ backend; a change of A, B, Q or R refactorises."""
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -18,7 +19,7 @@ from solvers.backends import Session
 from solvers.backends import riccati_active_set as active_set
 from solvers.backends.clarabel_native import ClarabelBackend
 from solvers.backends.piqp_native import PiqpBackend
-from solvers.backends.riccati_screen import RiccatiScreenBackend
+from solvers.backends.riccati_screen import LIMITS, Limits, RiccatiScreenBackend
 from solvers.lq import LQData, riccati_factor, solve_riccati
 from solvers.types import Status, get_profile
 
@@ -230,6 +231,31 @@ def test_the_qp_path_returns_the_qp_backends_answer_unchanged():
     for f in ("primal_residual", "dual_residual", "duality_gap", "objective"):
         assert getattr(res, f) == pytest.approx(getattr(direct, f), rel=1e-12, abs=1e-15)
     assert res.success() == direct.success()
+
+
+def test_starts_with_more_rows_than_the_limits_allow_go_to_the_qp():
+    """The QP backend's ``Limits``: a cold start (no previous answer) with more rows
+    violated, or a warm one with more rows in play (starting working set and rows the
+    screen violates) per stage than allowed, goes to the QP backend, the count in its
+    reason; within them the active set answers. Every answer equals Clarabel's. PIQP's
+    own limits leave warm starts unlimited."""
+    assert "piqp" not in LIMITS and LIMITS[""].warm_rows_per_stage is None
+    cut = constrained_lq(0, factor=0.5)
+    ref = reference(cut)
+    with session(RiccatiScreenBackend, "riccati+piqp", "mid") as s:
+        s._backend.limits = Limits(cold_rows=0)
+        cold = s.solve(cut)
+        warm = s.solve(cut)  # from the QP answer's multipliers, no warm limit
+        s._backend.limits = Limits(cold_rows=0, warm_rows_per_stage=0.0)
+        limited = s.solve(cut)
+    assert cold.extra["path"] == "qp", cold.extra
+    assert re.fullmatch(r"active set: cold start with \d+ rows violated \(> 0\)", cold.extra["reason"])
+    assert warm.extra["path"] == "active_set", warm.extra.get("reason")
+    assert limited.extra["path"] == "qp", limited.extra
+    assert re.fullmatch(rf"active set: start with \d+ rows in play over {cut.N} stages \(> 0\)",
+                        limited.extra["reason"])
+    for res in (cold, warm, limited):
+        assert_same(res, ref, atol=1e-6)
 
 
 def test_bad_names_are_refused_with_the_fix():
