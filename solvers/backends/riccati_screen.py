@@ -18,19 +18,20 @@ and tries three paths, cheapest first, recording the one taken in ``extra["path"
    a |W| x |W| system on the working set.
    It starts from the previous solve's multipliers moved one stage earlier (the receding
    horizon). The answer is one more affine pass with the linear cost ``q + sum mu_i g_i``,
-   exact up to round-off. A start with more rows violated (cold) or in play (warm) than
-   the QP backend's :class:`Limits` allow, more than its ``max_iter`` iterations, more
-   than ``MAX_ROWS`` rows in the working set, or an unbounded dual end the path.
+   exact up to round-off. A start with more rows violated (cold) or in play (warm, on a
+   new horizon) than the QP backend's :class:`Limits` allow, more than its ``max_iter``
+   iterations, more than ``MAX_ROWS`` rows in the working set, or an unbounded dual end
+   the path.
 3. ``"qp"``: the named QP backend in a sub-session opened once (``Session``; built in
    :meth:`~RiccatiScreenBackend.prepare` where it has a build), on the same LQ problem,
    warm-started from the start this backend is handed (by default its session's last
    answer); its answer is returned unchanged (status, point, multipliers, iterations)
    and judged once, by this backend's session (the sub-session converts and calls:
    ``Session.answer``); ``extra["reason"]`` says why the Riccati paths did not answer.
-   ``riccati+acados/hpipm`` also hands over a warm start with more than 2.56 rows in play
-   per stage (128 at N = 50): HPIPM's interior point solves such a QP in a few
-   milliseconds, where the active set takes about one iteration per row that enters or
-   leaves.
+   ``riccati+acados/hpipm`` also hands over a warm start on a new horizon with more than
+   2.56 rows in play per stage (128 at N = 50): HPIPM's interior point solves such a QP in
+   a few milliseconds, where the active set takes about one iteration per row that enters
+   or leaves.
 
 Answers of paths 1 and 2 are returned in the sparse QP form's variables and multipliers
 (qpsolvers' conventions, as ``riccati_backend`` and ``hpipm_ocp`` do), so the session
@@ -71,10 +72,15 @@ class Limits:
 
     - ``cold_rows``: a start without a previous answer with more rows violated by the
       screen's point (rows to bring in, whatever the horizon);
-    - ``warm_rows_per_stage``: a warm start with more rows in play (the starting working
-      set and the rows the screen's point violates) per stage of the horizon (None: no
-      limit). How much of the plan is constrained tells a plan that is being remade from
-      one that moves on. Measured with riccati+piqp (no warm limit): over the first 600
+    - ``warm_rows_per_stage``: a warm start after the horizon moved (MPC, RTI: a new
+      initial state) with more rows in play (the starting working set and the rows the
+      screen's point violates) per stage of the horizon (None: no limit). How much of the
+      plan is constrained tells a plan that is being remade from one that moves on. Within
+      one horizon (an SQP method's iterations) the last working set is the start and no
+      limit applies: consecutive QPs differ little, and the active set answers them
+      exactly (with the limit, sqp/riccati+acados/hpipm left 11 of the first 200 steps of
+      t5.2-spiral unverified, at the SQP's iteration limit; without it within a horizon, 4,
+      as sqp/riccati+piqp). Measured with riccati+piqp (no warm limit): over the first 600
       steps of t5.2-spiral's LMPC (N = 50), 117 warm starts had more than 2.56 rows in play
       per stage and took a median of 42 iterations (18 stopped at 150), 43 had at most 0.3
       and took 2; on t5.1-eight at N = 900, 0.3-1 per stage and 11 iterations;
@@ -280,12 +286,11 @@ class RiccatiScreenBackend(Backend):
             n = int(np.count_nonzero(v0 > self.eps))
             if n > limits.cold_rows:
                 return f"active set: cold start with {n} rows violated (> {limits.cold_rows})"
-        else:
-            if self._x0 is not None and np.array_equal(self._x0, x0):
-                start[:] = prev
-            else:
-                e = rows.earlier
-                start[e[e >= 0]] = prev[e >= 0]
+        elif self._x0 is not None and np.array_equal(self._x0, x0):  # the same horizon
+            start[:] = prev
+        else:  # the horizon moved: the warm limit applies
+            e = rows.earlier
+            start[e[e >= 0]] = prev[e >= 0]
             if limits.warm_rows_per_stage is not None:
                 n, limit = int(np.count_nonzero((start > 0) | (v0 > self.eps))), limits.warm_rows_per_stage * N
                 if n > limit:

@@ -235,27 +235,27 @@ def test_the_qp_path_returns_the_qp_backends_answer_unchanged():
 
 def test_starts_with_more_rows_than_the_limits_allow_go_to_the_qp():
     """The QP backend's ``Limits``: a cold start (no previous answer) with more rows
-    violated, or a warm one with more rows in play (starting working set and rows the
-    screen violates) per stage than allowed, goes to the QP backend, the count in its
-    reason; within them the active set answers. Every answer equals Clarabel's. PIQP's
-    own limits leave warm starts unlimited."""
+    violated, or a warm start after the horizon moved (a new x0) with more rows in play
+    (starting working set and rows the screen violates) per stage than allowed, goes to
+    the QP backend, the count in its reason; a warm start on the same horizon (an SQP's
+    next iteration) has no row limit. Every answer equals Clarabel's. PIQP's own limits
+    leave warm starts unlimited."""
     assert "piqp" not in LIMITS and LIMITS[""].warm_rows_per_stage is None
     cut = constrained_lq(0, factor=0.5)
-    ref = reference(cut)
+    moved = dataclasses.replace(cut, x0=1.01 * cut.x0)
     with session(RiccatiScreenBackend, "riccati+piqp", "mid") as s:
-        s._backend.limits = Limits(cold_rows=0)
-        cold = s.solve(cut)
-        warm = s.solve(cut)  # from the QP answer's multipliers, no warm limit
         s._backend.limits = Limits(cold_rows=0, warm_rows_per_stage=0.0)
-        limited = s.solve(cut)
+        cold = s.solve(cut)
+        same = s.solve(cut)  # the same horizon: from the QP answer's multipliers, no limit
+        limited = s.solve(moved)
     assert cold.extra["path"] == "qp", cold.extra
     assert re.fullmatch(r"active set: cold start with \d+ rows violated \(> 0\)", cold.extra["reason"])
-    assert warm.extra["path"] == "active_set", warm.extra.get("reason")
+    assert same.extra["path"] == "active_set", same.extra.get("reason")
     assert limited.extra["path"] == "qp", limited.extra
     assert re.fullmatch(rf"active set: start with \d+ rows in play over {cut.N} stages \(> 0\)",
                         limited.extra["reason"])
-    for res in (cold, warm, limited):
-        assert_same(res, ref, atol=1e-6)
+    for res, lq in ((cold, cut), (same, cut), (limited, moved)):
+        assert_same(res, reference(lq), atol=1e-6)
 
 
 def test_bad_names_are_refused_with_the_fix():
