@@ -8,8 +8,8 @@ calls every controller on the same state, the order alternating step by step, on
 thread. ``@WARM_ROWS_PER_STAGE:MAX_ITER`` sets a ``riccati+<qp>`` backend's active-set
 :class:`~solvers.backends.riccati_screen.Limits` (``none``: no limit on a warm start; the
 cold limit stays 64 rows). Prints, per backend, the controller step's median, p95, max and mean
-over steps 1.. (ms), its unverified answers and, for ``riccati+<qp>``, how often each path
-answered; then the largest difference of the last inputs from the first backend's.
+over steps 1.. (ms), its unverified answers and, for ``riccati+<qp>`` (also inside ``rti/``,
+``sqp/``), how often each path answered (an SQP step: its last QP's); then the largest difference of the last inputs from the first backend's.
 """
 import os
 import sys
@@ -57,8 +57,9 @@ def main() -> None:
             times[s].append(time.perf_counter() - t0)
             res = outs[s].result
             unverified[s] += not res.success()
-            if "path" in res.extra:
-                paths[s][res.extra["path"]] = paths[s].get(res.extra["path"], 0) + 1
+            path = res.extra.get("path") or res.extra.get("qp_path")  # rti/ and sqp/: the LQ step's
+            if path:
+                paths[s][path] = paths[s].get(path, 0) + 1
         x = np.asarray(stepper(x, outs[specs[0]].u, np.zeros(inst.plant.nw), inst.dt)).ravel()
     print("| backend | median | p95 | max | mean (ms) | unverified | paths |")
     print("|---|---|---|---|---|---|---|")
