@@ -14,6 +14,14 @@ MAX_ITER = 150  # active-set iterations before the QP backend takes over
 MAX_ROWS = 600  # working-set rows beyond which the dense dual system is not attempted
 CACHE_BYTES = 256 * 2**20  # row responses kept per factorisation
 GATHER_MAX = 2**20  # entries of cached responses combined by a gemv; beyond: one solve
+#: Bytes of one (N + 1, columns, nx) array of a batched response pass; more columns go in
+#: several passes. A pass allocates about ten such arrays, and memory a process has not
+#: used before is slow to touch here: one pass of 327 columns at N = 900 (61 MB per
+#: array) took 1.38 s the first time, 0.2 s the next. In passes of this size the memory
+#: is reused: step 1 of t5.1-eight's LMPC at N = 900 (riccati+piqp, the responses of the
+#: 334 rows of PIQP's cold answer) took 282-479 ms in three fresh processes, 719-930 ms
+#: in one pass (8 MB: 267-417, 4 MB: 329-518).
+BATCH_BYTES = 16 * 2**20
 
 
 class _Rows:
@@ -173,11 +181,15 @@ class _Responses:
             images = np.zeros((size, self.images.shape[1]))
             images[: self.used] = self.images[: self.used]
             self.images = images
-        q, r = rows.inject(missing)
-        X, U, _ = factor.solve_batch(q, r)
-        self.images[self.used:self.used + missing.size] = rows.values(X, U).T
-        self.slot[missing] = np.arange(self.used, self.used + missing.size)
-        self.used += missing.size
+        per_column = 8 * (factor.N + 1) * rows.nx
+        step = max(1, BATCH_BYTES // per_column)
+        for at in range(0, missing.size, step):
+            part = missing[at:at + step]
+            q, r = rows.inject(part)
+            X, U, _ = factor.solve_batch(q, r)
+            self.images[self.used:self.used + part.size] = rows.values(X, U).T
+            self.slot[part] = np.arange(self.used, self.used + part.size)
+            self.used += part.size
 
     def block(self, cols: np.ndarray, at: np.ndarray) -> np.ndarray:
         """(len(cols), len(at)): g_i' T_j for j in ``cols`` (cached), i in ``at``."""

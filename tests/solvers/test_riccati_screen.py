@@ -173,6 +173,21 @@ def test_lmpc_active_set_path_on_the_eight(monkeypatch, gather_max):
     assert any(calls), "the active set combined no working rows"
 
 
+def test_responses_in_several_passes_equal_one_pass(monkeypatch):
+    """``BATCH_BYTES`` splits the row responses an active-set iteration needs into several
+    batched passes (here one column each): the same responses, so the same answer."""
+    cut = constrained_lq(1, factor=0.5)
+    with session(RiccatiScreenBackend, "riccati+piqp", "mid") as s:
+        one = s.solve(cut)
+    monkeypatch.setattr(active_set, "BATCH_BYTES", 1)
+    with session(RiccatiScreenBackend, "riccati+piqp", "mid") as s:
+        split = s.solve(cut)
+    assert one.extra["path"] == split.extra["path"] == "active_set"
+    assert split.extra["n_active"] == one.extra["n_active"] > 1
+    np.testing.assert_allclose(split.x, one.x, rtol=0, atol=1e-12 * max(1.0, float(np.abs(one.x).max())))
+    assert_same(split, reference(cut), atol=1e-6)
+
+
 # ------------------------------------------------------------------------ generic LQ
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize("rho_quad", [0.5, 0.0])
