@@ -53,7 +53,7 @@ from typing import Any
 
 import numpy as np
 
-from ..types import Profile, QPResult, Status
+from ..types import Profile, Status
 from . import Backend, RawSolution, Session, WarmStart, _lq_module
 from .riccati_active_set import (CACHE_BYTES, MAX_ITER, MAX_ROWS, _DualActiveSet, _newton,  # noqa: F401
                                  _Responses, _Rows)
@@ -260,9 +260,7 @@ class RiccatiScreenBackend(Backend):
         # ---- the QP backend
         work = time.perf_counter() - t1 + t_factor
         usable = warm is not None and st is not None and warm.x.shape == (st.n_vars,)
-        start = (QPResult(backend=self.name, status=Status.OPTIMAL, found=True, x=warm.x, y=warm.y,
-                          z=warm.z, z_box=warm.z_box) if usable else False)
-        raw = self.sub.answer(problem, warm_start=start)  # judged once, by this backend's session
+        raw = self.sub.answer(problem, warm_start=warm if usable else False)  # judged once, by this backend's session
         self._mu, self._x0 = self._multipliers(raw, problem.x0), np.array(problem.x0, float)
         extra.update(raw.extra)
         extra.update(path="qp", reason=reason)

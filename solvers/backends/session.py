@@ -170,7 +170,7 @@ class Session:
             callback(self, problem, result)
         return result
 
-    def answer(self, problem: Any, warm_start: QPResult | np.ndarray | bool | None = None) -> RawSolution:
+    def answer(self, problem: Any, warm_start: WarmStart | QPResult | np.ndarray | bool | None = None) -> RawSolution:
         """The backend's own answer to ``problem``, not judged: for a backend that hands a
         problem on to this session and returns the answer as its own (``riccati+<qp>``'s
         QP path), so that its caller's session judges it once. Validated and converted as
@@ -281,7 +281,9 @@ class Session:
         source = self._last if warm_start is True else warm_start
         if source is None:
             return None
-        if isinstance(source, QPResult):
+        if isinstance(source, WarmStart):  # handed on as it came (riccati+<qp>'s QP path)
+            warm = source
+        elif isinstance(source, QPResult):
             if source.x is None or not np.all(np.isfinite(source.x)):
                 return None
             warm = WarmStart(source.x, source.y, source.z, source.z_box)

@@ -194,9 +194,9 @@ def test_session_observers_see_every_solve_and_are_removed_on_exit():
 def test_answer_is_the_backends_own_unjudged_and_validated_as_solve_is():
     """Session.answer (a backend handing a problem on, as riccati+<qp> does): the same
     point and iterations as solve, no verdict (a RawSolution: no residuals), no observer
-    told, no default warm start; bad input raises as in solve, and a refused problem is an
-    error answer."""
-    from solvers.backends import RawSolution, add_observer
+    told, no default warm start, a WarmStart taken as it comes; bad input raises as in
+    solve, and a refused problem is an error answer."""
+    from solvers.backends import RawSolution, WarmStart, add_observer
 
     lq = LQData(A=np.eye(2), B=np.ones((2, 1)), Q=np.eye(2), R=np.eye(1), x0=np.ones(2), N=3)
     seen = []
@@ -204,11 +204,14 @@ def test_answer_is_the_backends_own_unjudged_and_validated_as_solve_is():
         raw = s.answer(lq)
         assert seen == []
         res = s.solve(lq)
+        handed = s.answer(lq, warm_start=WarmStart(res.x, res.y, res.z, res.z_box))  # as it came
         with pytest.raises(ValueError, match="cannot solve a str"):
             s.answer("not a problem")
     assert isinstance(raw, RawSolution) and not hasattr(raw, "primal_residual")
     np.testing.assert_array_equal(raw.x, res.x)
     assert raw.iterations == res.iterations and raw.status is res.status
+    assert handed.status is Status.OPTIMAL
+    np.testing.assert_allclose(handed.x, res.x, atol=1e-6)
     with open_session("riccati") as s:  # an LQ backend refuses a plain QP
         refused = s.answer(lq.compile("sparse").problem())
     assert refused.status is Status.ERROR and "LQ optimal control problems" in refused.message
