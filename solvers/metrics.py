@@ -13,7 +13,7 @@ import numpy as np
 import qpsolvers
 import scipy.sparse as sp
 
-from .types import QPResult
+from .types import QPResult, all_finite
 
 
 def objective(problem: qpsolvers.Problem, x: np.ndarray) -> float:
@@ -117,6 +117,18 @@ def _transposed(M):
     return T
 
 
+def _bound_dot(bound: np.ndarray, mult: np.ndarray, active: np.ndarray) -> float:
+    """sum_i bound_i mult_i over the ``active`` entries whose bound is finite (an infinite
+    bound is no constraint: qpsolvers leaves infinite lb and ub out of the gap). One
+    product where no active entry's bound is infinite (the usual case); else it is not
+    finite, and is recomputed over the finite bounds. 4 against 8 us (N = 50)."""
+    d = float(np.where(active, bound, 0.0) @ mult)
+    if math.isfinite(d):
+        return d
+    fin = active & np.isfinite(bound)
+    return float(bound[fin] @ mult[fin])
+
+
 def fill_accuracy(
     res: QPResult,
     problem: qpsolvers.Problem,
@@ -143,7 +155,7 @@ def fill_accuracy(
     them (``ParametricQP.revision`` moved), so they are neither compared nor cached.
     """
     x = res.x
-    if x is None or x.shape != problem.q.shape or not np.all(np.isfinite(x)):
+    if x is None or x.shape != problem.q.shape or not all_finite(x):
         return res
     P, q, G, h, A, b, lb, ub = problem.P, problem.q, problem.G, problem.h, problem.A, problem.b, problem.lb, problem.ub
     ops = _stacked(P, A, G, same_objects_same_values, values_changed)
@@ -155,19 +167,18 @@ def fill_accuracy(
         Px = P @ x
         Ax = None if A is None else A @ x
         Gx = None if G is None else G @ x
-    qx = float(q @ x)
-    xPx = float(x @ Px)
+    qx, xPx = float(q @ x), float(x @ Px)
     res.objective = 0.5 * xPx + qx + offset
-    parts = [0.0]
-    if G is not None:
-        parts.append(float(np.max(Gx - h)))
-    if A is not None:
-        parts.append(float(np.max(np.abs(Ax - b))))
+    primal = 0.0  # (ndarray.max, not np.max: this runs every step of every closed loop)
+    if G is not None and Gx.size:
+        primal = max(primal, float((Gx - h).max()))
+    if A is not None and Ax.size:
+        primal = max(primal, float(np.abs(Ax - b).max()))
     if lb is not None:
-        parts.append(float(np.max(lb - x)))
+        primal = max(primal, float((lb - x).max()))
     if ub is not None:
-        parts.append(float(np.max(x - ub)))
-    res.primal_residual = max(parts)
+        primal = max(primal, float((x - ub).max()))
+    res.primal_residual = primal
     if _duals_complete(problem, res):
         if ops is not None:
             r = ops.L @ np.concatenate([x] + [v for M, v in ((A, res.y), (G, res.z)) if M is not None])
@@ -178,23 +189,21 @@ def fill_accuracy(
             if G is not None:
                 r += _transposed(G) @ res.z
         r += q
-        if res.z_box is not None and (lb is not None or ub is not None):
+        boxed = res.z_box is not None and (lb is not None or ub is not None)
+        if boxed:
             r += res.z_box
-        res.dual_residual = float(np.max(np.abs(r))) if r.size else 0.0
+        res.dual_residual = float(np.abs(r).max()) if r.size else 0.0
         gap = xPx + qx
         if A is not None:
             gap += float(b @ res.y)
         if G is not None:
-            fin = np.isfinite(h)
-            gap += float(h @ res.z) if fin.all() else float(h[fin] @ res.z[fin])
-        if res.z_box is not None and (lb is not None or ub is not None):
+            gap += _bound_dot(h, res.z, res.z != 0.0)
+        if boxed:
             zb = res.z_box
             if lb is not None:
-                m = (zb < 0) & np.isfinite(lb)
-                gap += float(lb[m] @ zb[m])
+                gap += _bound_dot(lb, zb, zb < 0.0)
             if ub is not None:
-                m = (zb > 0) & np.isfinite(ub)
-                gap += float(ub[m] @ zb[m])
+                gap += _bound_dot(ub, zb, zb > 0.0)
         res.duality_gap = abs(gap)
     ref = reference.objective if hasattr(reference, "objective") else reference
     if ref is not None and math.isfinite(ref):

@@ -11,7 +11,7 @@ import numpy as np
 
 from problems.controllers.options import Option, OptionError, validate_options
 from problems.scenarios import ScenarioInstance
-from solvers.types import QPResult, Status, get_profile
+from solvers.types import QPResult, Status, all_finite, get_profile
 
 _HORIZON = Option(int, low=1, nullable=False)
 
@@ -197,11 +197,11 @@ class Controller(ABC):
         x = np.asarray(x, dtype=float)
         if x.shape != (self.system.nx,):
             raise ValueError(f"controller {self.name!r}: state must have {self.system.nx} entries, got {x.shape}")
-        if not np.all(np.isfinite(x)):
+        if not all_finite(x):
             bad = [self.system.state_names[i] for i in np.flatnonzero(~np.isfinite(x))]
             raise ValueError(f"controller {self.name!r} got a non-finite state at step {k}: {bad}")
         out = self.control(k, x)
-        if not np.all(np.isfinite(out.u)):
+        if not all_finite(out.u):
             raise FloatingPointError(f"controller {self.name!r} produced a non-finite input at step {k}")
         return out
 

@@ -49,7 +49,7 @@ import numpy as np
 from problems.controllers.base import ControlOutput, Controller
 from problems.controllers.options import Option
 from problems.lq_tracking import DEFAULT_RHO, DEFAULT_RHO_QUAD, FORMS, LQTracking
-from solvers.types import QPResult, Status
+from solvers.types import QPResult, Status, all_finite
 
 _WARM = ("auto", "shifted", "previous", "none")
 
@@ -218,7 +218,7 @@ class LMPCController(Controller):
                 X, U = res.extra["X"] + ocp.x_trim, res.extra["U"] + ocp.u_trim
             else:
                 X, U = ocp.unpack(res.x, self.form, x=x)
-            ok = bool(np.all(np.isfinite(U)))
+            ok = all_finite(U)
         deferred = None
         if ok:
             self._plan, self._plan_k, self._last_ok = (X, U), k, res

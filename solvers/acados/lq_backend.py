@@ -49,7 +49,7 @@ import numpy as np
 
 from ..backends import Backend, RawSolution, WarmStart
 from ..backends.options import gap_tolerances
-from ..types import Profile, Status
+from ..types import Profile, Status, all_finite
 from . import build
 from .build import COMP_FLOOR, INF, Build, Handle, StageBuffers, column_major
 from .lq_layout import _acados_ocp, _Form, _model_functions, _same, _same_structure, _sided
@@ -176,12 +176,13 @@ class AcadosLQBackend(Backend):
         WN = lq.Q[N]
         Wp, WNp = np.linalg.pinv(W), np.linalg.pinv(WN)
         # _set_vectors' one product per step: [y; off] = [-W^+; I - W W^+] g, where g is in
-        # the range of W iff off = (I - W W^+) g = 0; the same W at every stage (the usual
-        # case): one (N, n) x (n, 2n) product, else one per stage
-        M = np.concatenate([-Wp, np.eye(nx + nu) - np.matmul(W, Wp)], axis=1)
+        # the range of W iff off = (I - W W^+) g = 0; off is left out where every W_k is
+        # nonsingular (the usual case: every g is in the range); the same W at every stage
+        # (also usual): one (N, n) x (n, m) product, else one per stage
+        Z, ZN = np.eye(nx + nu) - np.matmul(W, Wp), np.eye(nx) - WN @ WNp
+        M = -Wp if max(np.abs(Z).max(), np.abs(ZN).max()) < 1e-12 else np.concatenate([-Wp, Z], axis=1)
         same = bool(np.all(M == M[0]))
-        self._Wmap = (np.ascontiguousarray(M[0].T) if same else M, same,
-                      -WNp, np.eye(nx) - WN @ WNp)
+        self._Wmap = (np.ascontiguousarray(M[0].T) if same else M, same, -WNp, ZN if M.shape[1] > nx + nu else None)
         for k in range(N + 1):
             h.cost(k, b"W", column_major(W[k] if k < N else WN))
 
@@ -231,17 +232,17 @@ class AcadosLQBackend(Backend):
         M, same, WNp, ZN = self._Wmap
         g = np.concatenate([lq.q[:N], lq.r], axis=1)
         yo = g @ M if same else np.matmul(M, g[:, :, None])[:, :, 0]
-        n = g.shape[1]
-        y, yN = yo[:, :n], WNp @ lq.q[N]
-        off = np.abs(yo[:, n:])  # the part of g outside W's range
-        off[0, :nx] = 0.0  # x_0 is fixed: its cost term is a constant
-        qN = lq.q[N]
-        res = max(off.max(), np.abs(ZN @ qN).max())
-        if res > 1e-9 * max(1.0, np.abs(g).max(), np.abs(qN).max()):
-            k = int(np.argmax(off[1:].max(axis=1))) + 1
-            raise ValueError(f"acados/hpipm: a linear cost term [q_k; r_k] (e.g. k = {k}) is not in the range "
-                             "of blkdiag(Q_k, R_k), which acados' least-squares cost needs; use hpipm or a QP "
-                             "backend for this problem")
+        n, qN = g.shape[1], lq.q[N]
+        y, yN = yo[:, :n], WNp @ qN
+        if ZN is not None:  # some W_k singular: is every g_k in its range?
+            off = np.abs(yo[:, n:])  # the part of g outside W's range
+            off[0, :nx] = 0.0  # x_0 is fixed: its cost term is a constant
+            res = max(off.max(), np.abs(ZN @ qN).max())
+            if res > 1e-9 * max(1.0, np.abs(g).max(), np.abs(qN).max()):
+                k = int(np.argmax(off[1:].max(axis=1))) + 1
+                raise ValueError(f"acados/hpipm: a linear cost term [q_k; r_k] (e.g. k = {k}) is not in the "
+                                 "range of blkdiag(Q_k, R_k), which acados' least-squares cost needs; use hpipm "
+                                 "or a QP backend for this problem")
         h.cost_stages(b"yref", np.concatenate([y.ravel(), yN]), [nx + lq.nu] * N + [nx])
         x0 = np.ascontiguousarray(lq.x0, float)
         h.constraint(0, b"lbx", x0)
@@ -293,7 +294,7 @@ class AcadosLQBackend(Backend):
                           message=text, extra=extra)
         if status not in (Status.ERROR, Status.INFEASIBLE):
             x, y, z, z_box = self._unpack(problem)
-            if np.all(np.isfinite(x)):
+            if all_finite(x):
                 out.x, out.y, out.z, out.z_box = x, y, z, z_box
                 if qp_status == 0:
                     self._answer = x

@@ -34,7 +34,6 @@ from .session import (
     Session,
     _copy,
     _lq_module,
-    _parameters,
     _Prepared,
     _same_lq_structure,
     _same_values,

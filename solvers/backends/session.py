@@ -27,7 +27,7 @@ import qpsolvers
 import scipy.sparse as sp
 
 from ..metrics import fill_accuracy
-from ..types import Profile, QPResult, Status, check_matrices, check_vectors
+from ..types import Profile, QPResult, Status, all_finite, check_matrices, check_vectors
 from .protocol import Backend, Factory, RawSolution, WarmStart, traits
 
 
@@ -78,11 +78,6 @@ def _same_lq_structure(a: Any, b: Any) -> bool:
         if (u is None) != (v is None) or (u is not None and not np.array_equal(u, v)):
             return False
     return True
-
-
-def _parameters(lq: Any) -> dict[str, Any]:
-    """The parameter values of ``lq`` as ``ParametricQP.problem`` takes them."""
-    return dict(x0=lq.x0, q=lq.q, r=lq.r, c=lq.c)
 
 
 def _lq_module() -> Any:
@@ -222,7 +217,7 @@ class Session:
             return _Prepared(lq, None, judge, lq)
         if parametric is None:
             parametric = self._compile(lq, self.lq_form)
-        qp = self._check(parametric.problem(**_parameters(lq)))
+        qp = self._check(parametric.problem_at(lq))
         return _Prepared(qp, qp, parametric, lq)
 
     def _compile(self, lq: Any, form: str) -> Any:
@@ -284,7 +279,7 @@ class Session:
         if isinstance(source, WarmStart):  # handed on as it came (riccati+<qp>'s QP path)
             warm = source
         elif isinstance(source, QPResult):
-            if source.x is None or not np.all(np.isfinite(source.x)):
+            if source.x is None or not all_finite(source.x):
                 return None
             warm = WarmStart(source.x, source.y, source.z, source.z_box)
         else:
@@ -338,16 +333,14 @@ class Session:
         trusted, changed = qp is not None, False
         if qp is None:  # LQ-native backend: judge on the sparse QP of the same LQ problem
             parametric = parametric or self._compile(prep.lq, "sparse")
-            qp = parametric.problem(**_parameters(prep.lq))
+            qp = parametric.problem_at(prep.lq)
             judged = (parametric, parametric.revision)
             trusted = self._judged == judged
             changed = self._judged is not None and self._judged[0] is parametric and not trusted
             self._judged = judged
         if parametric is not None:
             res.extra["form"] = parametric.form
-            # the LQ cost of prep.lq: objective_offset counts the compiled LQData's const
-            offset = (parametric.objective_offset(**_parameters(prep.lq))
-                      + prep.lq.const - parametric.lq.const)
+            offset = parametric.offset_at(prep.lq)  # the LQ cost of prep.lq, its own const
             if res.x is not None and res.x.shape == qp.q.shape and "X" not in res.extra:
                 res.extra["X"], res.extra["U"] = parametric.unpack(res.x)
         return fill_accuracy(res, qp, reference, offset, same_objects_same_values=trusted, values_changed=changed)

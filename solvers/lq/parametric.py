@@ -173,7 +173,16 @@ class ParametricQP(_SparseForm, _CondensedForm):
         ``c`` (N, nx) / (nx,); ``x_ref`` (N+1, nx) / (nx,) replaces q by ``-Q_k x_ref_k``;
         ``u_ref`` (N, nu) / (nu,) replaces r by ``-R_k u_ref_k``.
         """
-        x0, q, r, c = self._resolve(x0, q, r, c, x_ref, u_ref)
+        return self._problem(*self._resolve(x0, q, r, c, x_ref, u_ref))
+
+    def problem_at(self, lq: "LQData") -> qpsolvers.Problem:
+        """``problem`` at an LQData's own parameter values (x0, q, r, c of this QP's layout,
+        normalised when ``lq`` was built), without validating them again: a session's judge
+        of every step."""
+        return self._problem(lq.x0, lq.q, lq.r, lq.c)
+
+    def _problem(self, x0: np.ndarray, q: np.ndarray | None, r: np.ndarray | None,
+                 c: np.ndarray | None) -> qpsolvers.Problem:
         lq = self.lq
         self._last_x0 = x0
         self._last_c = lq.c if c is None else c
@@ -214,19 +223,26 @@ class ParametricQP(_SparseForm, _CondensedForm):
         """
         x0, qq, rr, cc = self._resolve(x0, q, r, c, x_ref, u_ref)
         lq = self.lq
-        q_ = lq.q if qq is None else qq
         if x_ref is None and u_ref is None:
-            const = lq.const
-        else:
-            xr = x_ref if x_ref is not None else lq.x_ref
-            ur = u_ref if u_ref is not None else lq.u_ref
-            const = 0.0
-            if xr is not None:
-                xr = _param("x_ref", xr, (lq.nx,), lq.N + 1)
-                const += 0.5 * float(np.einsum("ki,kij,kj->", xr, lq.Q, xr))
-            if ur is not None:
-                ur = _param("u_ref", ur, (lq.nu,), lq.N)
-                const += 0.5 * float(np.einsum("ki,kij,kj->", ur, lq.R, ur))
+            return self._offset(lq.const, x0, qq, cc)
+        xr = x_ref if x_ref is not None else lq.x_ref
+        ur = u_ref if u_ref is not None else lq.u_ref
+        const = 0.0
+        if xr is not None:
+            xr = _param("x_ref", xr, (lq.nx,), lq.N + 1)
+            const += 0.5 * float(np.einsum("ki,kij,kj->", xr, lq.Q, xr))
+        if ur is not None:
+            ur = _param("u_ref", ur, (lq.nu,), lq.N)
+            const += 0.5 * float(np.einsum("ki,kij,kj->", ur, lq.R, ur))
+        return self._offset(const, x0, qq, cc)
+
+    def offset_at(self, lq: "LQData") -> float:
+        """``objective_offset`` at an LQData's own parameter values, as :meth:`problem_at`."""
+        return self._offset(lq.const, lq.x0, lq.q, lq.c)
+
+    def _offset(self, const: float, x0: np.ndarray, qq: np.ndarray | None, cc: np.ndarray | None) -> float:
+        lq = self.lq
+        q_ = lq.q if qq is None else qq
         off = const + 0.5 * x0 @ lq.Q[0] @ x0 + q_[0] @ x0
         if self.form == "condensed":
             sc = self._free_traj(lq.c if cc is None else cc)

@@ -38,7 +38,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..types import Profile, Status
+from ..types import Profile, Status, all_finite
 from .ocp import MultipleShootingOCP, OCPProblem
 
 __all__ = ["INNER_FAMILIES", "LQStepBackend", "backends"]
@@ -177,7 +177,7 @@ class LQStepBackend:
             t2 = time.perf_counter()
             res = self.session.solve(self.lq_qp)
             t3 = time.perf_counter()
-            sol = self._solution(res, lin, problem.p) if res.x is not None and np.all(np.isfinite(res.x)) else None
+            sol = self._solution(res, lin, problem.p) if res.x is not None and all_finite(res.x) else None
         except Exception as exc:  # recorded, never raised
             return None, {}, f"{type(exc).__name__}: {exc}"
         stats = {"status": res.status, "success": res.status is Status.OPTIMAL,

@@ -141,3 +141,35 @@ def test_values_changed_and_cached_transposes_follow_the_matrices():
     problem.A.data *= 0.5  # in place again: the cached transpose is a view, it follows
     dense.A *= 0.5
     check(values_changed=True)
+
+
+def test_duality_gap_leaves_infinite_bounds_out_entry_by_entry():
+    """The gap over bounds some of which are infinite, with multipliers on the finite ones
+    (as a solver returns them) and also on an infinite one (a solver's mistake, which must
+    not turn the gap into NaN or infinity): qpsolvers' definition summed entry by entry
+    here, each infinite bound and its term left out."""
+    problem, known = kkt_qp(16, 6, 3, seed=5)
+    rng = np.random.default_rng(2)
+    x, y, z, zb = (v + 0.01 * rng.standard_normal(v.shape) for v in (known.x, known.y, known.z, known.z_box))
+    for z_on_infinite in (0.0, 0.3):
+        z = z.copy()
+        z[~np.isfinite(problem.h)] = z_on_infinite
+        zb = zb.copy()
+        zb[~np.isfinite(problem.lb)] = -z_on_infinite
+        zb[~np.isfinite(problem.ub)] = z_on_infinite
+        gap = float(x @ (problem.P @ x) + problem.q @ x + problem.b @ y)
+        gap += sum(hi * zi for hi, zi in zip(problem.h, z) if np.isfinite(hi))
+        gap += sum(lo * v for lo, v in zip(problem.lb, zb) if v < 0 and np.isfinite(lo))
+        gap += sum(up * v for up, v in zip(problem.ub, zb) if v > 0 and np.isfinite(up))
+        res = fill_accuracy(result(x, y, z, zb), problem)
+        assert np.isfinite(res.duality_gap)
+        assert res.duality_gap == pytest.approx(abs(gap), rel=1e-12, abs=1e-14)
+
+
+def test_all_finite_is_the_entrywise_test():
+    """NaN and either infinity are caught; large finite values are finite."""
+    from solvers.types import all_finite
+
+    for v, want in (([1.0, 2.0], True), ([1.0, np.nan], False), ([np.inf, 1.0], False),
+                    ([np.inf, -np.inf], False), ([-np.inf], False), ([1e308, 1e308], True), ([], True)):
+        assert all_finite(np.array(v, dtype=float)) is want, v
