@@ -65,7 +65,6 @@ LQData for structure-exploiting backends), ``.unpack(z, form)`` -> absolute (X, 
 """
 from __future__ import annotations
 
-import weakref
 from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
@@ -352,7 +351,8 @@ class LQTracking:
         """The LQData of step k at state x (for backends that take the OCP itself)."""
         p = self.params(k, x)
         lq = self.lq
-        q, r = -_stage_products(lq.Q, p["x_ref"]), -_stage_products(lq.R, p["u_ref"])
+        q = -np.matmul(lq.Q, p["x_ref"][..., None])[..., 0]
+        r = -np.matmul(lq.R, p["u_ref"][..., None])[..., 0]
         fields = dict(x0=p["x0"], q=q, r=r, x_ref=p["x_ref"], u_ref=p["u_ref"])
         if self.time_varying:
             A, B, c = self.linearization(k)
@@ -446,23 +446,3 @@ def tension_linearisation(system: PayloadSystem, x_trim: np.ndarray, u_trim: np.
     linear MPC (``tension_rows="trim"``)."""
     T0, J = (np.asarray(a, float) for a in _tension_jacobian(system)(x_trim, u_trim))
     return _prune(J[:, :system.nx]), _prune(J[:, system.nx:]), T0.ravel()
-
-
-_UNIFORM: dict = {}
-
-
-def _stage_products(M: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """M_k v_k for every stage k of M (K, n, n) and v (K, n). Where the stages' matrices are
-    all equal but perhaps the last (a tracking cost's Q_k and its terminal weight), one matrix
-    product of all stages instead of K small ones: 3 against 20 us for Q at N = 50. The
-    check is kept per array object (an LQData's weights are never written in place)."""
-    hit = _UNIFORM.get(id(M))
-    if hit is None or hit[0]() is not M:
-        same = len(M) > 1 and bool(np.all(M[1:-1] == M[0]))
-        if len(_UNIFORM) > 16:
-            _UNIFORM.clear()
-        hit = _UNIFORM[id(M)] = (weakref.ref(M), same)
-    if not hit[1]:
-        return np.matmul(M, v[..., None])[..., 0]
-    out = v[:-1] @ M[0].T
-    return np.concatenate([out, (M[-1] @ v[-1])[None]])

@@ -1,8 +1,8 @@
 """One LMPC step split into solver, backend I/O, verification and controller time.
 
-    python docs/scripts/step_breakdown.py riccati+piqp,acados/hpipm,osqp [steps] [scenario] [profile]
+    python docs/scripts/step_breakdown.py riccati+piqp,acados/hpipm,osqp [steps] [scenario] [profile] [N]
 
-Runs each backend's LMPC closed loop (default 150 steps of t5.1-eight, N = the scenario's,
+Runs each backend's LMPC closed loop (default 150 steps of t5.1-eight, N = the scenario's unless given,
 the "default" accuracy profile) with one BLAS thread and prints a markdown table of medians
 over steps 10.. (ms): the step (the controller call), the solver (``solve_time``), backend
 I/O (the session's backend call minus ``solve_time``), verification (``Session._finish``)
@@ -47,13 +47,14 @@ def main() -> None:
     steps = int(sys.argv[2]) if len(sys.argv) > 2 else 150
     scenario = sys.argv[3] if len(sys.argv) > 3 else "t5.1-eight"
     profile = sys.argv[4] if len(sys.argv) > 4 else "default"
+    horizon = {"horizon": int(sys.argv[5])} if len(sys.argv) > 5 else {}
     _timed("_call")
     _timed("_finish")
     print("| backend | profile | step | solver | backend I/O | verification | controller | step / solver | unverified |")
     print("|---|---|---|---|---|---|---|---|---|")
     for backend in backends:
         inst = get_scenario(scenario).build()
-        ctl = make_controller("lmpc", inst, backend=backend, settings=profile)
+        ctl = make_controller("lmpc", inst, backend=backend, settings=profile, **horizon)
         step, x, rows, unverified = inst.plant.stepper(4), inst.x0, [], 0
         for k in range(steps):
             t0 = time.perf_counter()
