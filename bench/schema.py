@@ -104,6 +104,10 @@ RUNS: tuple[Column, ...] = (
     _c("solve_wall_max", F, "s", "largest wall time of a step's solve calls"),
     _c("controller_time_median", F, "s", "median wall time of a control() call"),
     _c("controller_time_max", F, "s", "largest wall time of a control() call"),
+    _c("verify_time_median", F, "s", "median per-step time of the suite's own verification of the step's "
+       "answers (residuals, and the derivatives an NLP answer's need): inside the controller's time"),
+    _c("controller_net_median", F, "s", "median of (control() wall time - that verification): the "
+       "controller's own step, as it would run without the suite's check"),
     _c("setup_time", F, "s", "controller setup (problem build, code generation) before the first step"),
     _c("overhead_median", F, "s", "median of (solve wall time - solver time): the modelling layer"),
     _c("iterations_median", F, "", "median solver iterations per step"),
@@ -144,8 +148,8 @@ TRACE: tuple[tuple[str, str, str, str], ...] = (
     ("solve_status", "(K,) str", "", "the solver's own status of each step (\"none\": no solve)"),
     ("n_solves", "(K,) int64", "", "solver calls per step"),
     ("solve_<field>", "(K,) float64", "see field", "per-step solve statistics: solve_time, setup_time, "
-     "wall_time (s), iterations, primal_residual, dual_residual, duality_gap, cost_error, objective, "
-     "verified (1/0); NaN without a solve"),
+     "wall_time, verify_time (s), iterations, primal_residual, dual_residual, duality_gap, cost_error, "
+     "objective, verified (1/0); NaN without a solve"),
     ("info_<key>", "(K,) float64", "", "numeric per-step controller info (max_slack, n_active, fallback, ...)"),
 )
 

@@ -29,7 +29,7 @@ from problems.domain import Domain, domain_violation
 from problems.scenarios import ScenarioInstance
 from solvers.types import Status
 
-SOLVE_FIELDS = ("solve_time", "setup_time", "wall_time", "iterations", "primal_residual",
+SOLVE_FIELDS = ("solve_time", "setup_time", "wall_time", "verify_time", "iterations", "primal_residual",
                 "dual_residual", "duality_gap", "cost_error", "objective")
 VERIFIED, NO_SOLVE = "verified", "none"  # step verdicts besides the failure categories
 OPTIMAL_UNVERIFIED = "optimal_unverified"  # the solver claimed optimal, the suite's check refused it
@@ -156,9 +156,9 @@ def simulate(inst: ScenarioInstance, controller: Controller, *, substeps: int = 
                 for f in SOLVE_FIELDS:
                     v = getattr(r, f)
                     solves[f][k] = np.nan if v is None else v
-                # a step's solver time is the sum over its solves (ILQR iterates several)
-                solves["solve_time"][k] = sum(float(rr.solve_time) for rr in out.results)
-                solves["wall_time"][k] = sum(float(rr.wall_time) for rr in out.results)
+                # a step's times are sums over its solves (ILQR iterates several)
+                for f in ("solve_time", "wall_time", "verify_time"):
+                    solves[f][k] = sum(float(getattr(rr, f)) for rr in out.results)
             u = inst.actuators.saturate(out.u) if saturate else out.u.copy()
             w[:] = 0.0
             for d in disturbances:

@@ -38,7 +38,8 @@ if TYPE_CHECKING:
 # columns that differ between two runs of the same spec (timings and where/when it ran)
 TIMING_COLUMNS = ("solve_time_median", "solve_time_p95", "solve_time_max", "setup_time", "overhead_median",
                   "solve_wall_median", "solve_wall_p95", "solve_wall_max",
-                  "controller_time_median", "controller_time_max", "wall_time", "cpu_time", "started_at",
+                  "controller_time_median", "controller_time_max", "verify_time_median", "controller_net_median",
+                  "wall_time", "cpu_time", "started_at",
                   "host", "pid")
 
 

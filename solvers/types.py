@@ -140,7 +140,12 @@ class QPResult:
     Times are in seconds (the module docstring says where each backend's come from):
     ``solve_time`` is the solver library's own work in this call, setup or update included;
     ``setup_time`` the preparation outside the library (conversions, cvxpy compilation);
-    ``wall_time`` the whole call including the modelling layer and our bookkeeping.
+    ``wall_time`` the whole call including the modelling layer and our bookkeeping;
+    ``verify_time`` the suite's judging of the answer (its residuals, and the derivatives an
+    NLP answer's residuals need), which a deployed controller would not run: part of the
+    caller's step (a controller's ``controller_time``), never of ``solve_time``, but for the
+    inner QPs of the suite's own composite NLP backends (``rti/<qp>``, ``sqp/<qp>``), which
+    are judged inside their ``solve_time`` and counted here too.
     Residuals follow qpsolvers' definitions (``qpsolvers.Solution``) and are NaN when no
     primal point was found; duals are None where a backend does not return them.
     ``objective`` is 1/2 x'Px + q'x, for LQ problems the LQ cost (the same whichever QP
@@ -159,6 +164,7 @@ class QPResult:
     setup_time: float = float("nan")
     solve_time: float = float("nan")
     wall_time: float = float("nan")
+    verify_time: float = 0.0
     primal_residual: float = float("nan")
     dual_residual: float = float("nan")
     duality_gap: float = float("nan")

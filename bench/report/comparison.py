@@ -18,8 +18,8 @@ if TYPE_CHECKING:
 PROBLEM_KEYS = ("scenario", "controller", "settings", "horizon", "duration", "n_steps_requested", "seed")
 #: the per-run times that a backend's repeats are folded into by their median
 TIME_COLUMNS = ("solve_time_median", "solve_time_p95", "solve_time_max", "solve_wall_median", "solve_wall_p95",
-                "solve_wall_max", "controller_time_median", "controller_time_max", "setup_time",
-                "overhead_median", "wall_time", "cpu_time")
+                "solve_wall_max", "controller_time_median", "controller_time_max", "verify_time_median",
+                "controller_net_median", "setup_time", "overhead_median", "wall_time", "cpu_time")
 
 
 def problems(df: "pd.DataFrame") -> "list[pd.DataFrame]":
@@ -143,8 +143,8 @@ def _problem_title(g) -> str:
 
 HEADERS = ["backend", "status", "steps", "failed solves (suite)", "solver statuses", "rmse x", "rmse y", "rmse z",
            "state viol", "input viol", "slack max", "solve med (ms)", "p95 (ms)", "max (ms)", "wall med (ms)",
-           "wall max (ms)", "setup (ms)", "overhead med (ms)", "iters med", "primal res", "dual res", "gap",
-           "cost err"]
+           "wall max (ms)", "setup (ms)", "overhead med (ms)", "verify med (ms)", "iters med", "primal res",
+           "dual res", "gap", "cost err"]
 
 
 def _repeated(groups) -> bool:
@@ -164,7 +164,8 @@ def _cells(r, repeated: bool) -> list:
              _e(r.get("max_state_violation")), _e(r.get("max_input_violation")), _e(r.get("slack_max")),
              _ms(r.get("solve_time_median")), _ms(r.get("solve_time_p95")), _ms(r.get("solve_time_max")),
              _ms(_wall(r, "median")), _ms(_wall(r, "max")),
-             _ms(r.get("setup_time")), _ms(r.get("overhead_median")), _f(r.get("iterations_median"), ".0f"),
+             _ms(r.get("setup_time")), _ms(r.get("overhead_median")), _ms(r.get("verify_time_median")),
+             _f(r.get("iterations_median"), ".0f"),
              _e(r.get("primal_residual_max")), _e(r.get("dual_residual_max")),
              _e(r.get("duality_gap_max")), _e(r.get("cost_error_max"))]
             + ([_repeats_cell(r)] if repeated else []))
@@ -172,7 +173,8 @@ def _cells(r, repeated: bool) -> list:
 
 def comparison_table(g: "pd.DataFrame") -> str:
     """One problem's runs, a row per backend: outcome, plant-level constraint satisfaction and
-    slack, per-step solve times, setup, overhead, iterations, worst residuals."""
+    slack, per-step solve times, setup, overhead, the suite's own verification, iterations,
+    worst residuals."""
     order = sorted(g.iterrows(), key=lambda ir: rank_key(ir[1], _wall(ir[1], "median")))
     repeated = _repeated([g])
     return md_table(HEADERS + (["repeats"] if repeated else []), [_cells(r, repeated) for _, r in order])
@@ -279,7 +281,10 @@ def section_comparison(c: _Context) -> str:
           "*solve* is the time the solver reports "
           "(as each backend reads it: a modelling layer can misreport it), *wall* the whole solve call the "
           "controller waits for (solver + modelling layer), *setup* the controller's one-off setup, "
-          "*overhead* the median of wall minus solver time. Residuals and cost error are the worst over "
+          "*overhead* the median of wall minus solver time, *verify* the median time the suite spent "
+          "checking a step's answers (residuals, and the derivatives an NLP answer's need: a deployed "
+          "controller would not run it; it is part of the controller's step, not of *solve*). "
+          "Residuals and cost error are the worst over "
           "the run's steps. Times are summed over a step's solves (ILQR iterates several). A run "
           "repeated (`--repeats`) is one row: the repeat that fared worst, with every time the median "
           "over the repeats of each repeat's figure; *repeats* gives how many, the spread of their "

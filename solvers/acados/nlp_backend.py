@@ -385,6 +385,7 @@ class AcadosNLPBackend:
             finally:
                 if self.kind == "sqp":
                     self._h.option("max_iter", self.iteration_limit)
+            t_judge = time.perf_counter()
             grad, g, J = self._lin(w_lin, problem.p)
         except Exception as exc:
             return None, {}, f"{type(exc).__name__}: {exc}"
@@ -399,6 +400,7 @@ class AcadosNLPBackend:
         stats["qp_residuals"] = kkt_measures(d, J @ d, grad_lag, la, lx, ocp.lbg - g, ocp.ubg - g,
                                              ocp.lbx - w_lin, ocp.ubx - w_lin)
         stats["qp_objective"] = float(0.5 * d @ Hd + grad @ d)
+        stats["verify_time"] = time.perf_counter() - t_judge  # the suite's own linearisation and residuals
         return sol, stats, None
 
     def close(self) -> None:

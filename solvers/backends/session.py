@@ -307,6 +307,15 @@ class Session:
     def _finish(
         self, raw: RawSolution, wall: float, prep: _Prepared, reference: Any
     ) -> QPResult:
+        """The backend's answer as a QPResult, judged; the judging's time in ``verify_time``."""
+        t0 = time.perf_counter()
+        res = self._judge(raw, wall, prep, reference)
+        res.verify_time = time.perf_counter() - t0
+        return res
+
+    def _judge(
+        self, raw: RawSolution, wall: float, prep: _Prepared, reference: Any
+    ) -> QPResult:
         res = QPResult(
             backend=self.name,
             status=raw.status,

@@ -335,12 +335,14 @@ class NLPBackend:
             grad_lag = np.asarray(Hd + grad + ca.mtimes(J.T, ca.DM(la)), float).ravel() + lx
             qp_res = kkt_measures(d, Ad, grad_lag, la, lx, lba, uba, lbx, ubx)
             qp_obj = float(0.5 * d @ np.asarray(Hd).ravel() + np.asarray(grad).ravel() @ d)
+            t3 = time.perf_counter()
         except Exception as exc:
             return None, {}, f"{type(exc).__name__}: {exc}"
         stats = {"return_status": st.get("return_status", ""), "success": bool(st.get("success", False)),
                  "unified_return_status": st.get("unified_return_status", ""), "iter_count": 1,
                  "t_wall_total": t2 - t0, "t_wall_jacobian": t1 - t0, "t_wall_QP": t2 - t1,
-                 "qp_iter_count": st.get("iter_count"), "qp_residuals": qp_res, "qp_objective": qp_obj}
+                 "qp_iter_count": st.get("iter_count"), "qp_residuals": qp_res, "qp_objective": qp_obj,
+                 "verify_time": t3 - t2}
         return {"x": w + d, "lam_g": la, "lam_x": lx, "f": f}, stats, None
 
     def close(self) -> None:
@@ -435,6 +437,7 @@ class NLPSession:
                                  "max_slack": ocp.max_slack(w) if found else float("nan")}
         pr = du = gap = float("nan")
         obj = float("nan")
+        t_judge = time.perf_counter()
         if found:
             try:
                 if rti:
@@ -447,6 +450,7 @@ class NLPSession:
                 extra["residual_error"] = f"{type(exc).__name__}: {exc}"
         elif status is Status.OPTIMAL:
             status = Status.ERROR
+        verify_time = time.perf_counter() - t_judge + float(stats.get("verify_time", 0.0) or 0.0)
         solve_time = float(stats.get("t_wall_total", np.nan))
         if self.time_limit is not None and solve_time > self.time_limit and status is Status.OPTIMAL:
             status = Status.TIME_LIMIT
@@ -467,8 +471,8 @@ class NLPSession:
         n_it = stats.get("iter_count")
         return QPResult(backend=name, status=status, found=found, x=w, y=lam_g, z_box=lam_x,
                         objective=obj, iterations=None if n_it is None else int(n_it),
-                        setup_time=0.0, solve_time=solve_time, primal_residual=pr, dual_residual=du,
-                        duality_gap=gap, settings=settings, message=msg, extra=extra)
+                        setup_time=0.0, solve_time=solve_time, verify_time=verify_time, primal_residual=pr,
+                        dual_residual=du, duality_gap=gap, settings=settings, message=msg, extra=extra)
 
     def close(self) -> None:
         """Release the backend's solvers."""

@@ -106,7 +106,7 @@ class LQSQPBackend(LQStepBackend):
         w = np.asarray(warm.x, float).copy()
         lam_g = np.zeros(ocp.n_g) if warm.lam_g is None else np.asarray(warm.lam_g, float).copy()
         lam_x = np.zeros(ocp.n_w) if warm.lam_x is None else np.asarray(warm.lam_x, float).copy()
-        tot = {"t_wall_jacobian": 0.0, "t_wall_lq": 0.0, "t_wall_QP": 0.0, "qp_iter_count": 0}
+        tot = {"t_wall_jacobian": 0.0, "t_wall_lq": 0.0, "t_wall_QP": 0.0, "qp_iter_count": 0, "verify_time": 0.0}
         mu, n_bt, status, message, f = 0.0, 0, Status.MAX_ITER, "", float("nan")
         try:
             ta = time.perf_counter()
@@ -116,7 +116,7 @@ class LQSQPBackend(LQStepBackend):
             it = 0
             for it in range(1, self.iteration_limit + 1):
                 sol, st, err = self.gauss_newton_step(problem, NLPWarmStart(w), evals=ev)
-                for key in ("t_wall_lq", "t_wall_QP"):
+                for key in ("t_wall_lq", "t_wall_QP", "verify_time"):  # verify_time: the step QPs' judging
                     tot[key] += float(st.get(key, 0.0) or 0.0)
                 tot["qp_iter_count"] += int(st.get("qp_iter_count") or 0)
                 if sol is None or not self._qp_verified(st):

@@ -186,7 +186,7 @@ class LQStepBackend:
                  "t_wall_QP": res.solve_time, "qp_wall": res.wall_time, "qp_iter_count": res.iterations,
                  "qp_path": res.extra.get("path", ""), "qp_warm_start": bool(res.extra.get("warm_start")),
                  "qp_residuals": (res.primal_residual, res.dual_residual, res.duality_gap),
-                 "qp_objective": res.objective}
+                 "qp_objective": res.objective, "verify_time": res.verify_time}
         if sol is None:
             return None, stats, f"{self.qp}: {res.status} without a finite answer ({res.message})"
         return sol, stats, None

@@ -61,6 +61,7 @@ def test_sqp_equals_ipopt_on_a_converged_problem(model, hard_bounds, rho_quad):
     with acados("acados/sqp", ocp) as s:
         res = s.solve(prob)
         assert_matches(res, ref, ocp)
+        assert 0 < res.verify_time <= res.wall_time  # the suite's KKT residuals at acados' answer
         warm = s.solve(prob, ref)  # from IPOPT's primal-dual point: already converged
     assert warm.iterations == 0 and warm.success("mid")
 
@@ -77,6 +78,8 @@ def test_real_time_iterations_converge_to_ipopts_solution(model):
         for _ in range(15):
             res = s.rti_step(prob, warm)
             assert res.success("mid"), res.message
+            # the suite's own linearisation and residuals that certify the step, timed apart
+            assert 0 < res.verify_time <= res.wall_time
             warm = NLPWarmStart(res.x, res.y, res.z_box)
         assert ocp.primal_residual(res.x, prob.p) < 1e-8
         assert_matches(res, ref, ocp)
