@@ -142,10 +142,10 @@ class QPResult:
     ``setup_time`` the preparation outside the library (conversions, cvxpy compilation);
     ``wall_time`` the whole call including the modelling layer and our bookkeeping;
     ``verify_time`` the suite's judging of the answer (its residuals, and the derivatives an
-    NLP answer's residuals need), which a deployed controller would not run: part of the
-    caller's step (a controller's ``controller_time``), never of ``solve_time``, but for the
-    inner QPs of the suite's own composite NLP backends (``rti/<qp>``, ``sqp/<qp>``), which
-    are judged inside their ``solve_time`` and counted here too.
+    NLP answer's residuals need; for the suite's composite NLP backends, ``rti/<qp>`` and
+    ``sqp/<qp>``, also their inner QPs' judging), which a deployed controller would not run:
+    part of the caller's step (a controller's ``controller_time``), never of ``solve_time``
+    or ``wall_time``, so that wall minus solver time is the modelling layer for every backend.
     Residuals follow qpsolvers' definitions (``qpsolvers.Solution``) and are NaN when no
     primal point was found; duals are None where a backend does not return them.
     ``objective`` is 1/2 x'Px + q'x, for LQ problems the LQ cost (the same whichever QP

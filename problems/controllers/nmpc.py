@@ -170,9 +170,10 @@ class NMPCController(Controller):
         self._plan: tuple[int, np.ndarray] | None = None  # (k, U) of the last accepted plan
 
     # ------------------------------------------------------------------ per step
-    def _initial(self, k: int, x: np.ndarray, problem) -> tuple[NLPWarmStart, float]:
-        """(start, seconds spent on it): the shifted previous iterate (primal and
-        multipliers), or the cold start of ``initial_guess``."""
+    def _initial(self, k: int, x: np.ndarray, problem) -> tuple[NLPWarmStart, float, float]:
+        """(start, the solver's seconds spent on it, the suite's seconds judging it): the
+        shifted previous iterate (primal and multipliers), or the cold start of
+        ``initial_guess``."""
         ocp = self.ocp
         if self.warm == "shift" and self._guess is not None:
             k0, w, lg, lx = self._guess
@@ -180,16 +181,18 @@ class NMPCController(Controller):
                 w, lg, lx = ocp.shift(w, lg, lx)
             X, U, S = ocp.unpack(w)
             X[0] = x
-            return NLPWarmStart(ocp.pack(X, U, S if ocp.ns else None), lg, lx), 0.0
+            return NLPWarmStart(ocp.pack(X, U, S if ocp.ns else None), lg, lx), 0.0, 0.0
+        judged = 0.0
         if self.guess_mode == "plan":
             plan = self.session.initial_plan(problem)
             if self.accept(plan):
-                return NLPWarmStart(plan.x), plan.solve_time
+                return NLPWarmStart(plan.x), plan.solve_time, plan.verify_time
+            judged = plan.verify_time
             mode = "rollout"  # the plan failed: recorded in the step's result, a rollout instead
         else:
             mode = self.guess_mode
         Xr, Ur = self._ref
-        return NLPWarmStart(ocp.initial_guess(x, Xr, Ur, mode)), 0.0
+        return NLPWarmStart(ocp.initial_guess(x, Xr, Ur, mode)), 0.0, judged
 
     def control(self, k: int, x: np.ndarray) -> ControlOutput:
         """Solve step k's OCP from state x (or take RTI steps) from the shifted previous
@@ -199,20 +202,25 @@ class NMPCController(Controller):
         Ur = Ur[: self.N]
         problem = self.ocp.problem(x, Xr, Ur)
         self._ref = (Xr, Ur)
-        warm, t_guess = self._initial(k, x, problem)
+        warm, t_guess, judged_plan = self._initial(k, x, problem)
         t_prep = time.perf_counter() - t_start
+        judged, solved = judged_plan, t_guess
         was_warm = warm.lam_g is not None
         if self.rti:
             n = 1 if warm.lam_g is not None else self.init_iterations
             for _ in range(n):
                 res = self.session.rti_step(problem, warm)
+                judged, solved = judged + res.verify_time, solved + res.solve_time
                 if not (res.found and self.accept(res)):
                     break
                 warm = NLPWarmStart(res.x, res.y, res.z_box)
         else:
             res = self.session.solve(problem, warm)
-        res.setup_time = t_prep - t_guess
-        res.solve_time += t_guess  # the cold start's plan is solver work of this step
+            judged, solved = judged + res.verify_time, solved + res.solve_time
+        # the step's sums over its answers: the cold start's plan and every RTI iteration are
+        # solver work of this step, and the suite judged each of them
+        res.verify_time, res.solve_time = judged, solved
+        res.setup_time = t_prep - t_guess - judged_plan
         res.extra["warm"] = was_warm
         if t_guess:
             res.extra["initial_plan_time"] = t_guess
@@ -233,7 +241,7 @@ class NMPCController(Controller):
         else:
             u, fallback = self._fallback(k, Ur)
         res.extra["accepted"], res.extra["fallback"] = accepted, fallback
-        res.wall_time = time.perf_counter() - t_start
+        res.wall_time = time.perf_counter() - t_start - res.verify_time  # the suite's judging apart
         info = {"fallback": fallback, "status": str(res.status), "warm": bool(res.extra.get("warm")),
                 "max_slack": res.extra.get("max_slack", 0.0)}
         deferred = None

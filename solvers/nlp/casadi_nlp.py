@@ -393,7 +393,7 @@ class NLPSession:
         if reference is not None and np.isfinite(res.objective):
             f_ref = reference.objective if isinstance(reference, QPResult) else float(reference)
             res.cost_error = abs(res.objective - f_ref) / max(1.0, abs(f_ref))
-        res.wall_time = time.perf_counter() - t0
+        res.wall_time = time.perf_counter() - t0 - res.verify_time  # the judging apart, as a QP session's
         return res
 
     def rti_step(self, problem: OCPProblem, warm_start: Any) -> QPResult:
@@ -416,7 +416,7 @@ class NLPSession:
                              "(shifted) iterate or an initial guess as warm_start")
         sol, stats, error = step(problem, warm)
         res = self._result(problem, sol, stats, error, rti=True)
-        res.wall_time = time.perf_counter() - t0
+        res.wall_time = time.perf_counter() - t0 - res.verify_time
         return res
 
     def _result(self, problem: OCPProblem, sol, stats, error, rti: bool) -> QPResult:

@@ -32,8 +32,9 @@ in how the step's QP is solved):
 
 The stage functions at an accepted trial point are the next linearisation (one mapped
 Jacobian call per trial point). Timing (``extra``): ``t_wall_jacobian``, ``t_wall_lq``,
-``t_wall_QP`` summed over the iterations, ``t_wall_total``; ``qp_iter_count`` the QP
-iterations summed, ``n_backtracks``.
+``t_wall_QP`` summed over the iterations, ``t_wall_total`` (without the step QPs'
+judging, ``verify_time``: the suite's); ``qp_iter_count`` the QP iterations summed,
+``n_backtracks``.
 """
 from __future__ import annotations
 
@@ -157,7 +158,7 @@ class LQSQPBackend(LQStepBackend):
             return None, {}, f"{type(exc).__name__}: {exc}"
         stats = dict(tot, status=status, success=status is Status.OPTIMAL, iter_count=it,
                      return_status=message or f"converged in {it} iterations", n_backtracks=n_bt,
-                     t_wall_total=time.perf_counter() - t0)
+                     t_wall_total=time.perf_counter() - t0 - tot["verify_time"])  # the step QPs' judging apart
         return {"x": w, "lam_g": lam_g, "lam_x": lam_x, "f": f}, stats, None
 
     def _qp_verified(self, stats: dict) -> bool:

@@ -29,7 +29,8 @@ controller shifts).
 Timing, per step (``extra``): ``t_wall_jacobian`` (the stage Jacobians, one mapped call),
 ``t_wall_lq`` (building the LQ data: the modelling layer), ``t_wall_QP`` (the inner
 backend's own solve time), ``qp_wall`` (the inner session's wall time, its conversions
-included); ``t_wall_total`` covers all of it.
+included); ``t_wall_total`` covers all of it but the inner session's judging of the QP's
+answer, which is the suite's (``verify_time``, in the stats and the result).
 """
 from __future__ import annotations
 
@@ -182,7 +183,8 @@ class LQStepBackend:
             return None, {}, f"{type(exc).__name__}: {exc}"
         stats = {"status": res.status, "success": res.status is Status.OPTIMAL,
                  "return_status": f"{self.qp}: {res.status} {res.message}".strip(), "iter_count": 1,
-                 "t_wall_total": t3 - t0, "t_wall_jacobian": t1 - t0, "t_wall_lq": t2 - t1,
+                 # the inner QP's judging is the suite's (verify_time), not the step's own work
+                 "t_wall_total": t3 - t0 - res.verify_time, "t_wall_jacobian": t1 - t0, "t_wall_lq": t2 - t1,
                  "t_wall_QP": res.solve_time, "qp_wall": res.wall_time, "qp_iter_count": res.iterations,
                  "qp_path": res.extra.get("path", ""), "qp_warm_start": bool(res.extra.get("warm_start")),
                  "qp_residuals": (res.primal_residual, res.dual_residual, res.duality_gap),

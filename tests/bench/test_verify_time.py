@@ -1,8 +1,8 @@
 """The suite's verification of each answer is timed apart from the solver's work
 (``QPResult.verify_time``): for a QP backend, an LQ-native one and the suite's composite NLP
-backends it is positive, lies inside the controller's step, is recorded per step
-(``solve_verify_time``) and gives the run's ``verify_time_median`` and
-``controller_net_median`` (the step without it)."""
+backends it is positive, lies inside the controller's step and outside the solve call's wall
+time, is recorded per step (``solve_verify_time``) and gives the run's
+``verify_time_median`` and ``controller_net_median`` (the step without it)."""
 from __future__ import annotations
 
 import numpy as np
@@ -33,6 +33,9 @@ def test_verification_is_timed_inside_the_step_and_apart_from_the_solver(control
     assert trace.status == "completed"
     judged, step = trace.solves["verify_time"], trace.controller_time
     assert np.all(judged > 0) and np.all(judged <= step)  # a sub-interval of every step
+    # and outside the solve call's wall time, which still holds the solver's own time
+    assert np.all(trace.solves["wall_time"] >= trace.solves["solve_time"])
+    assert np.all(trace.solves["wall_time"] + judged <= step)
     row = run_metrics(inst, trace)
     assert row["verify_time_median"] == pytest.approx(np.median(judged))
     assert row["controller_net_median"] == pytest.approx(np.median(step - judged))

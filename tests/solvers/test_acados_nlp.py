@@ -61,7 +61,7 @@ def test_sqp_equals_ipopt_on_a_converged_problem(model, hard_bounds, rho_quad):
     with acados("acados/sqp", ocp) as s:
         res = s.solve(prob)
         assert_matches(res, ref, ocp)
-        assert 0 < res.verify_time <= res.wall_time  # the suite's KKT residuals at acados' answer
+        assert res.verify_time > 0 and res.wall_time >= res.solve_time  # the KKT check apart
         warm = s.solve(prob, ref)  # from IPOPT's primal-dual point: already converged
     assert warm.iterations == 0 and warm.success("mid")
 
@@ -79,7 +79,7 @@ def test_real_time_iterations_converge_to_ipopts_solution(model):
             res = s.rti_step(prob, warm)
             assert res.success("mid"), res.message
             # the suite's own linearisation and residuals that certify the step, timed apart
-            assert 0 < res.verify_time <= res.wall_time
+            assert res.verify_time > 0 and res.wall_time >= res.solve_time
             warm = NLPWarmStart(res.x, res.y, res.z_box)
         assert ocp.primal_residual(res.x, prob.p) < 1e-8
         assert_matches(res, ref, ocp)
