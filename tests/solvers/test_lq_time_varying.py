@@ -41,6 +41,28 @@ def test_update_from_equals_a_fresh_compile(form):
         np.testing.assert_allclose(U, Ur, atol=1e-6)
 
 
+
+def test_new_values_in_some_rows_equal_a_fresh_compile():
+    """New values in a few rows of C and D (as t5.2's relinearised tension rows), then in
+    others, then in A alone: every matrix equals a fresh compile's, the rows changed before
+    included."""
+    rng = np.random.default_rng(8)
+    lq = constrained_lq(rng, soft_cd=True)
+    nc = 5
+    d = np.full((lq.N, nc), 10.0)
+    d[3, 1] = np.inf  # a missing row
+    lq = dataclasses.replace(lq, C=rng.standard_normal((nc, lq.nx)), D=rng.standard_normal((nc, lq.nu)), d=d)
+    qp = lq.compile("sparse", dense_blocks=True)
+    G = qp.G
+    for rows in ([0, 2], [4], list(range(nc)), []):
+        C, D = lq.C.copy(), lq.D.copy()
+        C[:, rows] *= 1 + 0.1 * rng.standard_normal(C[:, rows].shape)
+        D[:, rows] += 0.1 * rng.standard_normal(D[:, rows].shape)
+        A = lq.A if rows else 0.9 * lq.A
+        lq = dataclasses.replace(lq, A=A, C=C, D=D)
+        assert qp.update_from(lq) and qp.G is G
+        _assert_same_problem(qp.problem(), lq.compile("sparse").problem())
+
 def test_update_from_refuses_another_layout():
     rng = np.random.default_rng(6)
     lq = constrained_lq(rng)
