@@ -1,13 +1,15 @@
 """LMPC solve time against the horizon: cold, warm, iterations and time per iteration.
 
-    python docs/scripts/horizon_scaling.py riccati+piqp,piqp [steps] [N1,N2,...] [cold repeats]
+    python docs/scripts/horizon_scaling.py riccati+piqp,piqp [steps] [N1,N2,...] [cold repeats] [profile]
 
 For each backend and horizon (default 50,900) runs ``steps`` (default 12) closed-loop LMPC
 steps of t5.1-eight from its start with one BLAS thread and prints: the cold solve (step 0:
 the median over ``cold repeats`` fresh controllers, default 3, since one sample of a few ms
 moved by 10-35 % between runs), the median warm solve (steps 1..), median iterations, the
 median of solve time / iterations, how many solves the suite verified, and the ratios
-between the last and the first horizon.
+between the last and the first horizon, at the accuracy profile ``profile`` (default
+"default"; "low" for the first-order solvers, whose answers the suite does not verify at
+the default).
 """
 import dataclasses
 import os
@@ -22,13 +24,13 @@ from problems.controllers import make_controller  # noqa: E402
 from problems.scenarios import get_scenario  # noqa: E402
 
 
-def measure(backend: str, N: int, steps: int, cold_repeats: int) -> dict:
+def measure(backend: str, N: int, steps: int, cold_repeats: int, profile: str = "default") -> dict:
     """One backend at horizon N: cold (median over fresh controllers) and warm solve times
     (s), iterations, verified count (of the first loop)."""
     inst = dataclasses.replace(get_scenario("t5.1-eight"), horizon=N).build()
     colds, runs = [], []
     for rep in range(cold_repeats):
-        ctl = make_controller("lmpc", inst, backend=backend)
+        ctl = make_controller("lmpc", inst, backend=backend, settings=profile)
         step, x = inst.plant.stepper(4), inst.x0
         for k in range(steps if rep == 0 else 1):
             out = ctl(k, x)
@@ -51,14 +53,16 @@ def main() -> None:
     steps = int(sys.argv[2]) if len(sys.argv) > 2 else 12
     horizons = [int(n) for n in (sys.argv[3] if len(sys.argv) > 3 else "50,900").split(",")]
     cold_repeats = int(sys.argv[4]) if len(sys.argv) > 4 else 3
+    profile = sys.argv[5] if len(sys.argv) > 5 else "default"
     for backend in backends:
-        rows = {N: measure(backend, N, steps, cold_repeats) for N in horizons}
+        label = backend if profile == "default" else f"{backend} at {profile}"
+        rows = {N: measure(backend, N, steps, cold_repeats, profile) for N in horizons}
         for N, d in rows.items():
-            print(f"{backend} N={N}: cold (median of {cold_repeats}) {d['cold'] * 1e3:.2f} ms ({d['cold_it']} it), warm median "
+            print(f"{label} N={N}: cold (median of {cold_repeats}) {d['cold'] * 1e3:.2f} ms ({d['cold_it']} it), warm median "
                   f"{d['warm'] * 1e3:.2f} ms, iterations {d['it']:.0f}, per iteration {d['per_it'] * 1e3:.3f} ms, "
                   f"verified {d['verified']}/{steps}", flush=True)
         a, z = rows[horizons[0]], rows[horizons[-1]]
-        print(f"  {backend} ratio N={horizons[-1]}/N={horizons[0]}: cold {z['cold'] / a['cold']:.1f}, "
+        print(f"  {label} ratio N={horizons[-1]}/N={horizons[0]}: cold {z['cold'] / a['cold']:.1f}, "
               f"warm {z['warm'] / a['warm']:.1f}, per iteration {z['per_it'] / a['per_it']:.1f}", flush=True)
 
 
