@@ -61,7 +61,7 @@ from problems.controllers.base import ControlOutput, Controller
 from problems.controllers.options import Option
 from problems.nmpc_problem import nmpc_ocp
 from solvers.nlp.casadi_nlp import NLPWarmStart
-from solvers.types import QPResult
+from solvers.types import QPResult, all_finite
 
 
 def _soft(value: Any) -> None:
@@ -229,7 +229,7 @@ class NMPCController(Controller):
     def _apply(self, k: int, res: QPResult, Ur: np.ndarray, t_start: float, p: np.ndarray) -> ControlOutput:
         ocp = self.ocp
         accepted = self.accept(res)
-        finite = res.found and all(v is not None and np.all(np.isfinite(v)) for v in (res.x, res.y, res.z_box))
+        finite = res.found and all(v is not None and all_finite(v) for v in (res.x, res.y, res.z_box))
         if finite and (accepted or not self.rti):
             # the next start: an NLP iterate applied or not (see the module docstring); an RTI
             # step only if its QP was verified (an unsolved QP's step may be anything)

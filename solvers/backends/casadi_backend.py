@@ -27,7 +27,7 @@ import scipy.sparse as sp
 
 from ..exitcodes import describe_exit
 from ..metrics import kkt_qp
-from ..types import PROFILES, Profile, Status
+from ..types import PROFILES, Profile, Status, all_finite
 from . import Backend, Conversions, RawSolution, WarmStart, as_csc, bounds, classify, has_box
 from .options import options
 
@@ -169,7 +169,7 @@ class CasadiBackend(Backend):
         stats = self._fn.stats()
         text = f"{stats.get('unified_return_status', '')} {stats.get('return_status', '')}"
         x = np.asarray(res["x"], dtype=float).ravel()
-        status = classify(bool(stats.get("success")), x if np.all(np.isfinite(x)) else None,
+        status = classify(bool(stats.get("success")), x if all_finite(x) else None,
                           text.replace("SOLVER_RET_LIMITED", "iteration limit"))
         iters = stats.get("iter_count", -1)
         out = RawSolution(status, iterations=int(iters) if iters >= 0 else None,

@@ -39,7 +39,7 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
-from ..types import Profile, Status
+from ..types import Profile, Status, all_finite
 from . import Backend, RawSolution, WarmStart, _lq_module, classify
 from .casadi_backend import _sparsity
 from .options import gap_tolerances
@@ -378,7 +378,7 @@ class HpipmOcpBackend(Backend):
         code = stats.get("return_status")
         text = f"{stats.get('unified_return_status', '')} {_HPIPM_STATUS.get(code, code)}".strip()
         w = np.asarray(res["x"], dtype=float).ravel()
-        finite = bool(np.all(np.isfinite(w)))
+        finite = all_finite(w)
         status = classify(bool(stats.get("success")), w if finite else None, text)
         iters = stats.get("iter_count", -1)
         out = RawSolution(status, iterations=int(iters) if iters is not None and iters >= 0 else None,

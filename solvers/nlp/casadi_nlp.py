@@ -36,7 +36,7 @@ from typing import Any, Callable
 import casadi as ca
 import numpy as np
 
-from ..types import Profile, QPResult, Status, get_profile
+from ..types import Profile, QPResult, Status, all_finite, get_profile
 from .accuracy import kkt_measures
 from .ocp import MultipleShootingOCP, OCPProblem
 
@@ -428,7 +428,7 @@ class NLPSession:
         w = np.asarray(sol["x"], float).ravel()
         lam_g = np.asarray(sol["lam_g"], float).ravel()
         lam_x = np.asarray(sol["lam_x"], float).ravel()
-        found = bool(np.all(np.isfinite(w)))
+        found = all_finite(w)
         if rti:
             status = Status.OPTIMAL if stats.get("success") else _status(stats, "qp", None)
         else:
@@ -489,7 +489,7 @@ def _as_warm(w: Any) -> NLPWarmStart | None:
     if w is None or isinstance(w, NLPWarmStart):
         return w
     if isinstance(w, QPResult):
-        if w.x is None or not np.all(np.isfinite(w.x)):
+        if w.x is None or not all_finite(w.x):
             return None
         return NLPWarmStart(w.x, w.y, w.z_box)
     if isinstance(w, np.ndarray):
