@@ -127,11 +127,9 @@ class _Slot:
                                f"{os.environ.get(PLUGINS_ENV, '')!r}); {_where(self.log)}")
 
     def kill(self) -> None:
+        """Kill the worker and wait for the zygote's report of its end (the zygote removes
+        its step file first)."""
         self.dead = True
-        try:
-            os.unlink(step_file(self.pid))
-        except OSError:
-            pass
         if self.exited() is None:
             try:
                 os.kill(self.pid, signal.SIGKILL)

@@ -9,8 +9,9 @@ multiprocessing's forkserver). A fresh worker is ready in milliseconds instead o
 seconds of those imports, so replacing a crashed or killed worker costs nothing, and the
 zygote serves every later sweep of the process. A worker speaks length-prefixed pickles
 over two pipes whose parent ends the zygote passes over a Unix socket; the zygote reaps its
-workers and reports their exit codes, and when it ends (with the sweeping process) its
-workers are killed (Linux). A worker's output (solver banners, also from C) goes to
+workers, removes their step files (``bench.runner.steps``) and reports their exit codes, and
+when it ends (with the sweeping process) its workers are killed (Linux) and their step files
+removed. A worker's output (solver banners, also from C) goes to
 <store>/workers.log (for Dask: the Dask worker's log).
 """
 from __future__ import annotations
@@ -108,22 +109,29 @@ def _zygote_main(fd: int) -> None:
     signal.set_wakeup_fd(wake_w)
     signal.signal(signal.SIGCHLD, lambda *_: None)
     sock.send(pickle.dumps(("ready", os.getpid())))
-    while True:
-        _reap(sock)
-        readable = select.select([sock, wake_r], [], [], 1.0)[0]
-        if wake_r in readable:
-            os.read(wake_r, 4096)
-        if sock not in readable:
-            continue
-        blob = sock.recv(1 << 20)
-        msg = pickle.loads(blob) if blob else None
-        if msg is None:
-            return
-        _fork_worker(sock, *msg[1:], zygote_fds=(wake_r, wake_w))
+    workers: set[int] = set()
+    try:
+        while True:
+            _reap(sock, workers)
+            readable = select.select([sock, wake_r], [], [], 1.0)[0]
+            if wake_r in readable:
+                os.read(wake_r, 4096)
+            if sock not in readable:
+                continue
+            blob = sock.recv(1 << 20)
+            msg = pickle.loads(blob) if blob else None
+            if msg is None:
+                return
+            workers.add(_fork_worker(sock, *msg[1:], zygote_fds=(wake_r, wake_w)))
+    finally:  # the workers left die with the zygote (_die_with_parent): their step files go now
+        for pid in workers:
+            _remove_step_file(pid)
 
 
-def _reap(sock) -> None:
-    """Collect exited workers and report ("exited", pid, exit code; -N for signal N)."""
+def _reap(sock, workers: set[int]) -> None:
+    """Collect exited workers, remove their step files, and report ("exited", pid, exit
+    code; -N for signal N): once the sweeping process knows a worker has ended, its step
+    file is gone, however the worker ended (stopped, crashed, killed by the watchdog)."""
     while True:
         try:
             pid, status = os.waitpid(-1, os.WNOHANG)
@@ -131,12 +139,21 @@ def _reap(sock) -> None:
             return
         if pid == 0:
             return
+        workers.discard(pid)
+        _remove_step_file(pid)
         sock.send(pickle.dumps(("exited", pid, os.waitstatus_to_exitcode(status))))
 
 
+def _remove_step_file(pid: int) -> None:
+    try:
+        os.unlink(step_file(pid))
+    except OSError:  # never written (the worker died while starting), or already gone
+        pass
+
+
 def _fork_worker(sock, path: list[str], env: dict[str, str], log: str | None, *,
-                 zygote_fds: tuple[int, ...] = ()) -> None:
-    """Fork one worker; send the sweeping process its pid and its pipes' ends."""
+                 zygote_fds: tuple[int, ...] = ()) -> int:
+    """Fork one worker; send the sweeping process its pid and its pipes' ends. Returns the pid."""
     req_r, req_w = os.pipe()
     resp_r, resp_w = os.pipe()
     pid = os.fork()
@@ -169,6 +186,7 @@ def _fork_worker(sock, path: list[str], env: dict[str, str], log: str | None, *,
     socket.send_fds(sock, [pickle.dumps(("forked", pid))], [resp_r, req_w])
     os.close(resp_r)
     os.close(req_w)
+    return pid
 
 
 def _die_with_parent() -> None:

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import os
 import signal
+import tempfile
+import time
 
 import pytest
 
@@ -65,6 +67,40 @@ def doubles(monkeypatch):
         solvers.unregister(name)
 
 
+def _end_zygote() -> None:
+    """End this process' worker zygote, if one runs: the next sweep starts a fresh one, with
+    the environment of then."""
+    from bench.runner import zygote
+
+    with zygote._ZYGOTE_LOCK:
+        for z in zygote._ZYGOTE:
+            z.close()
+        zygote._ZYGOTE.clear()
+
+
+@pytest.fixture
+def step_dir(tmp_path, monkeypatch):
+    """A temporary directory of the test's own for the workers' step files (TMPDIR, in a
+    zygote started for the test), so that another sweep on the machine cannot show in it."""
+    d = tmp_path / "tmp"
+    d.mkdir()
+    monkeypatch.setenv("TMPDIR", str(d))
+    monkeypatch.setattr(tempfile, "tempdir", str(d))
+    _end_zygote()
+    yield d
+    _end_zygote()
+
+
+def _step_files_left(d, patience: float = 120.0) -> list[str]:
+    """The workers' step files still in ``d`` once they are gone or ``patience`` s have
+    passed: the zygote removes a worker's file when it reaps the worker, and a Dask
+    worker's zygote when the Dask worker ends. A wait for that event, not a timing."""
+    end = time.monotonic() + patience
+    while (left := sorted(p.name for p in d.glob("cablebench-steps-*"))) and time.monotonic() < end:
+        time.sleep(0.2)
+    return left
+
+
 def _specs():
     run = lambda backend, seed=0: RunSpec("t5.1-eight", "lmpc", backend=backend, horizon=10, n_steps=STEPS,
                                           seed=seed)
@@ -89,26 +125,45 @@ def _check(out, specs):
             assert rows[s.run_id]["n_steps"] == STEPS
 
 
-def test_serial_defaults_survive_a_segfault_and_a_hang(tmp_path, doubles):
+def test_serial_defaults_survive_a_segfault_and_a_hang(tmp_path, doubles, step_dir):
     specs = _specs()
     run_sweep(specs, tmp_path, progress=False)  # the defaults: serial, no time limit
     _check(tmp_path, specs)
     assert Store(tmp_path).environment()["executor"] == "serial (isolated worker process)"
     assert len({r["pid"] for r in Store(tmp_path).rows().values() if r["status"] == "completed"}) >= 2
+    assert _step_files_left(step_dir) == []  # stopped, crashed and killed workers alike
 
 
-def test_processes_executor_survives_a_segfault_and_a_hang(tmp_path, doubles):
+def test_processes_executor_survives_a_segfault_and_a_hang(tmp_path, doubles, step_dir):
     specs = _specs()
     run_sweep(specs, tmp_path, executor="processes", workers=2, progress=False)
     _check(tmp_path, specs)
+    assert _step_files_left(step_dir) == []
 
 
 @pytest.mark.slow
-def test_dask_survives_a_segfault_and_a_hang(tmp_path, doubles):
+def test_dask_survives_a_segfault_and_a_hang(tmp_path, doubles, step_dir):
     pytest.importorskip("dask.distributed")
     specs = _specs()
     run_sweep(specs, tmp_path, executor="dask", workers=2, progress=False)
     _check(tmp_path, specs)
+    assert _step_files_left(step_dir) == []  # each Dask worker's worker process ended with it
+
+
+def test_a_worker_alive_when_its_zygote_ends_leaves_no_step_file(step_dir):
+    """A worker still running when the sweeping process ends (its zygote ends with it, and
+    the worker is killed with the zygote) leaves no step file behind."""
+    from multiprocessing.connection import wait
+
+    from bench.runner.slot import _Slot
+    from bench.runner.steps import step_file
+
+    slot = _Slot(None)
+    while not slot.ready:
+        slot.check_started(bool(wait([slot.stdout], timeout=1.0)))
+    assert os.path.exists(step_file(slot.pid))  # written by the worker as it started
+    _end_zygote()
+    assert _step_files_left(step_dir) == []
 
 
 def test_a_plugin_that_cannot_load_is_a_clear_error(tmp_path, monkeypatch):
