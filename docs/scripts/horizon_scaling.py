@@ -10,6 +10,12 @@ median of solve time / iterations, how many solves the suite verified, and the r
 between the last and the first horizon, at the accuracy profile ``profile`` (default
 "default"; "low" for the first-order solvers, whose answers the suite does not verify at
 the default).
+
+The cold solves are paired: repeat r solves step 0 at every horizon, one after the other,
+before repeat r + 1 starts, so each repeat's ratio t(last) / t(first) compares two solves
+made seconds apart. The machine's load drifts over minutes (an N = 900 solve moved by
+30-40 % within 4 minutes here), so the median of the paired ratios, printed with their
+range, is the figure to quote; the ratio of the two cold medians is printed beside it.
 """
 import dataclasses
 import os
@@ -24,28 +30,36 @@ from problems.controllers import make_controller  # noqa: E402
 from problems.scenarios import get_scenario  # noqa: E402
 
 
-def measure(backend: str, N: int, steps: int, cold_repeats: int, profile: str = "default") -> dict:
-    """One backend at horizon N: cold (median over fresh controllers) and warm solve times
-    (s), iterations, verified count (of the first loop)."""
-    inst = dataclasses.replace(get_scenario("t5.1-eight"), horizon=N).build()
-    colds, runs = [], []
+def measure(backend: str, horizons: list[int], steps: int, cold_repeats: int,
+            profile: str = "default") -> dict[int, dict]:
+    """One backend at each horizon: cold solve times (s) of every repeat, each repeat's
+    horizons solved one after the other (module docstring), and the first repeat's warm
+    solve times, iterations and verified count."""
+    insts = {N: dataclasses.replace(get_scenario("t5.1-eight"), horizon=N).build() for N in horizons}
+    colds: dict[int, list[float]] = {N: [] for N in horizons}
+    runs: dict[int, list[tuple]] = {N: [] for N in horizons}
     for rep in range(cold_repeats):
-        ctl = make_controller("lmpc", inst, backend=backend, settings=profile)
-        step, x = inst.plant.stepper(4), inst.x0
-        for k in range(steps if rep == 0 else 1):
-            out = ctl(k, x)
-            r = out.result
-            if rep == 0:
-                runs.append((r.solve_time, r.iterations or 0, r.success()))
-            if k == 0:
-                colds.append(r.solve_time)
-            x = np.asarray(step(x, out.u, np.zeros(inst.plant.nw), inst.dt)).ravel()
-        ctl.close()
-    warm = np.array([t for t, _, _ in runs[1:]])
-    it = np.array([i for _, i, _ in runs[1:]], float)
-    per = float(np.median(warm[it > 0] / it[it > 0])) if (it > 0).any() else float("nan")
-    return {"cold": float(np.median(colds)), "cold_it": runs[0][1], "warm": float(np.median(warm)),
-            "it": float(np.median(it)), "per_it": per, "verified": sum(ok for _, _, ok in runs)}
+        for N, inst in insts.items():
+            ctl = make_controller("lmpc", inst, backend=backend, settings=profile)
+            step, x = inst.plant.stepper(4), inst.x0
+            for k in range(steps if rep == 0 else 1):
+                out = ctl(k, x)
+                r = out.result
+                if rep == 0:
+                    runs[N].append((r.solve_time, r.iterations or 0, r.success()))
+                if k == 0:
+                    colds[N].append(r.solve_time)
+                x = np.asarray(step(x, out.u, np.zeros(inst.plant.nw), inst.dt)).ravel()
+            ctl.close()
+    rows = {}
+    for N in horizons:
+        warm = np.array([t for t, _, _ in runs[N][1:]])
+        it = np.array([i for _, i, _ in runs[N][1:]], float)
+        per = float(np.median(warm[it > 0] / it[it > 0])) if (it > 0).any() else float("nan")
+        rows[N] = {"colds": colds[N], "cold": float(np.median(colds[N])), "cold_it": runs[N][0][1],
+                   "warm": float(np.median(warm)), "it": float(np.median(it)), "per_it": per,
+                   "verified": sum(ok for _, _, ok in runs[N])}
+    return rows
 
 
 def main() -> None:
@@ -56,14 +70,17 @@ def main() -> None:
     profile = sys.argv[5] if len(sys.argv) > 5 else "default"
     for backend in backends:
         label = backend if profile == "default" else f"{backend} at {profile}"
-        rows = {N: measure(backend, N, steps, cold_repeats, profile) for N in horizons}
+        rows = measure(backend, horizons, steps, cold_repeats, profile)
         for N, d in rows.items():
             print(f"{label} N={N}: cold (median of {cold_repeats}) {d['cold'] * 1e3:.2f} ms ({d['cold_it']} it), warm median "
                   f"{d['warm'] * 1e3:.2f} ms, iterations {d['it']:.0f}, per iteration {d['per_it'] * 1e3:.3f} ms, "
                   f"verified {d['verified']}/{steps}", flush=True)
         a, z = rows[horizons[0]], rows[horizons[-1]]
-        print(f"  {label} ratio N={horizons[-1]}/N={horizons[0]}: cold {z['cold'] / a['cold']:.1f}, "
-              f"warm {z['warm'] / a['warm']:.1f}, per iteration {z['per_it'] / a['per_it']:.1f}", flush=True)
+        paired = np.array(z["colds"]) / np.array(a["colds"])
+        print(f"  {label} ratio N={horizons[-1]}/N={horizons[0]}: cold paired median {np.median(paired):.1f} "
+              f"(range {paired.min():.1f}-{paired.max():.1f} over {paired.size}), of the medians "
+              f"{z['cold'] / a['cold']:.1f}; warm {z['warm'] / a['warm']:.1f}, "
+              f"per iteration {z['per_it'] / a['per_it']:.1f}", flush=True)
 
 
 if __name__ == "__main__":
