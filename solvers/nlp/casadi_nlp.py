@@ -114,13 +114,27 @@ def profile_tol(settings: str | Profile) -> float:
     return NLP_TOL.get(prof.name, 1e-6) if prof.eps_abs is None else float(prof.eps_abs)
 
 
-def qp_options(plugin: str, tol: float, *, structure: dict | None = None) -> dict:
-    """Explicit options of a CasADi conic plugin at QP tolerance ``tol``, printing off."""
+def qp_options(plugin: str, tol: float, *, gap_tol: float | None = None, structure: dict | None = None) -> dict:
+    """Explicit options of a CasADi conic plugin at QP tolerance ``tol``, printing off.
+    ``gap_tol``: the duality gap's tolerance where the plugin tests one (PIQP), at least
+    ``tol``: sqpmethod's QPs get the NLP's tolerance (a QP's answer is a search direction
+    there, and the SQP's own test at the NLP tolerance judges where it leads); the RTI and
+    initial-plan QPs, whose answer is the step, keep ``tol``."""
     if plugin == "osqp":
         return {"osqp": {"eps_abs": tol, "eps_rel": 0.0, "max_iter": 20000, "polish": True, "verbose": False},
                 "warm_start_primal": True, "warm_start_dual": True, "error_on_fail": False}
     if plugin == "piqp":
-        return {"piqp": {"eps_abs": tol, "eps_rel": 0.0, "verbose": False}, "error_on_fail": False}
+        # sqpmethod's gap at the NLP's tolerance, not the QP's: on t5.2-spiral's approach
+        # (two quads, N = 50) the gap of many SQP QPs stalls at 3.0-3.4e-7 with the residuals
+        # at 1e-10 and PIQP's barrier at 1e-18 (round-off in the gap's terms), so PIQP
+        # (0.6.3 in CasADi 3.8.2) ran to its 250-iteration limit at eps_duality_gap_abs =
+        # 1e-8 and steps 10 and 12 took 15 and 14 s; with the gap at 1e-6 they took 1.9 and
+        # 1.3 s, every input the same to 1e-6 (measured, 14 steps). The RTI step's QPs keep
+        # the QP's: at 1e-6, 12 RTI steps of tests' path-constrained OCP ended 1.1e-4 from
+        # IPOPT's inputs (1e-4 at 1e-8)
+        gap = max(tol, gap_tol if gap_tol is not None else tol)
+        return {"piqp": {"eps_abs": tol, "eps_rel": 0.0, "eps_duality_gap_abs": gap, "verbose": False},
+                "error_on_fail": False}
     if plugin == "qpoases":
         # enableEqualities: rows with lba == uba (the dynamics) are equalities, always active.
         # Without it qpOASES starts them as inequalities: on the RTI step of t4.3-eight (one
@@ -248,7 +262,8 @@ class NLPBackend:
                 opts.update(self.extra)
                 self._solvers[mode] = ca.nlpsol(f"ocp_fatrop_{mode}", "fatrop", nlp, opts)
         else:
-            qo = qp_options(self.qp, self.qp_tol, structure=ocp.hpipm_structure() if self.qp == "hpipm" else None)
+            qo = qp_options(self.qp, self.qp_tol, gap_tol=tol,
+                            structure=ocp.hpipm_structure() if self.qp == "hpipm" else None)
             opts = dict(common, qpsol=conic_plugin(self.qp), qpsol_options=qo, tol_pr=tol, tol_du=tol,
                         max_iter=self.iteration_limit, max_iter_ls=SQP_MAX_ITER_LS,
                         print_header=False, print_iteration=False, print_status=False,
@@ -276,6 +291,7 @@ class NLPBackend:
         if "qp" not in self._solvers:
             H = ocp.cost_hessian_dm()
             qp = self.step_qp
+            # (the gap at the QP tolerance: a Gauss-Newton step's answer is applied as it is)
             qo = qp_options(qp, self.qp_tol, structure=ocp.hpipm_structure() if qp == "hpipm" else None)
             self._solvers["qp"] = ca.conic("ocp_gn_qp", conic_plugin(qp), {"h": H.sparsity(), "a": ocp.jac_fg_fn.sparsity_out(3)}, qo)
             self._H = H

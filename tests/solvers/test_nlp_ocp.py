@@ -120,6 +120,19 @@ def test_registry_lists_the_nlp_family_and_opens_nlp_sessions():
         solvers.open_session("casadi/fatrop", options={"hessian": "gauss-newton"})
 
 
+def test_piqp_tests_its_gap_at_the_nlps_tolerance():
+    """CasADi's PIQP in sqpmethod gets the QP tolerance for its residuals and the NLP's for
+    its duality gap (``qp_options``: at the QP's, the gap of t5.2's approach QPs stalls at a
+    round-off floor near 3e-7 and PIQP ran to its iteration limit), never tighter than the
+    residuals'; without ``gap_tol`` (the RTI step's QP) the gap is at the QP tolerance."""
+    from solvers.nlp.casadi_nlp import qp_options
+
+    o = qp_options("piqp", 1e-8, gap_tol=1e-6)["piqp"]
+    assert (o["eps_abs"], o["eps_rel"], o["eps_duality_gap_abs"]) == (1e-8, 0.0, 1e-6)
+    assert qp_options("piqp", 1e-8, gap_tol=1e-10)["piqp"]["eps_duality_gap_abs"] == 1e-8
+    assert qp_options("piqp", 1e-8)["piqp"]["eps_duality_gap_abs"] == 1e-8
+
+
 @pytest.fixture(scope="module")
 def reference():
     fast, _ = models()
