@@ -125,7 +125,7 @@ def test_piqp_tests_its_gap_at_the_nlps_tolerance():
     its duality gap (``qp_options``: at the QP's, the gap of t5.2's approach QPs stalls at a
     round-off floor near 3e-7 and PIQP ran to its iteration limit), never tighter than the
     residuals'; without ``gap_tol`` (the RTI step's QP) the gap is at the QP tolerance."""
-    from solvers.nlp.casadi_nlp import qp_options
+    from solvers.nlp.conic_options import qp_options
 
     o = qp_options("piqp", 1e-8, gap_tol=1e-6)["piqp"]
     assert (o["eps_abs"], o["eps_rel"], o["eps_duality_gap_abs"]) == (1e-8, 0.0, 1e-6)
