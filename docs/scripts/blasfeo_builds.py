@@ -6,22 +6,25 @@
 Compiles one small C program twice with the system compiler, once against each library,
 and times BLASFEO's own ``blasfeo_dgemm_nt`` (D = A B') and ``blasfeo_dpotrf_l`` (Cholesky)
 on n x n matrices (default 36, about nx + nu of the two-quad model, and 60), through each
-library's own ``create``/``pack`` calls, so that no struct layout is assumed. Prints each
+library's own ``create``/``pack`` calls, so that no struct layout is assumed: the median of
+``ROUNDS`` runs of each, the two builds in alternation. Prints each
 library's path, its ``blasfeo_processor_library_string`` (the instruction sets it was built
 for; empty for a generic build) and how many AVX register (ymm) operands objdump finds in
 its code, then the times. HPIPM's iterations are made of these kernels, so their ratio is the part of
 a CasADi-HPIPM against acados-HPIPM comparison that is the build, not the solver.
 """
 import ctypes
-import os
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 import casadi
+import numpy as np
 
 from solvers.acados.install import locate
+
+ROUNDS = 7  # runs of each build, alternating: a shared machine moves one run by 50 %
 
 SOURCE = r"""
 #include <stdio.h>
@@ -90,7 +93,7 @@ def ymm_count(lib: Path) -> str:
 
 def main() -> None:
     sizes = [int(n) for n in (sys.argv[1] if len(sys.argv) > 1 else "36,60").split(",")]
-    reps = sys.argv[2] if len(sys.argv) > 2 else "20000"
+    reps = sys.argv[2] if len(sys.argv) > 2 else "50000"
     libs = libraries()
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / "bench.c"
@@ -105,10 +108,12 @@ def main() -> None:
               "acados dpotrf_l (us) | ratio |")
         print("|---|---|---|---|---|---|---|")
         for n in sizes:
-            t = {name: [float(v) for v in subprocess.run([str(e), str(n), reps], capture_output=True, text=True,
-                                                          check=True, env=dict(os.environ)).stdout.split()]
-                 for name, e in exe.items()}
-            c, a = t["CasADi"], t["acados"]
+            runs = {name: [] for name in exe}
+            for _ in range(ROUNDS):  # the two builds in alternation; the median of each
+                for name, e in exe.items():
+                    out = subprocess.run([str(e), str(n), reps], capture_output=True, text=True, check=True)
+                    runs[name].append([float(v) for v in out.stdout.split()])
+            c, a = (np.median(np.array(runs[name]), axis=0) for name in ("CasADi", "acados"))
             print(f"| {n} | {c[0]:.2f} | {a[0]:.2f} | {c[0] / a[0]:.1f} | {c[1]:.2f} | {a[1]:.2f} | {c[1] / a[1]:.1f} |",
                   flush=True)
 
