@@ -29,10 +29,11 @@ from solvers.backends.session import Session  # noqa: E402
 from solvers.registry import factory  # noqa: E402
 
 COLD = {"warm_start": False, "fallback": False}
-SOLVERS = {"hpipm (CasADi, robust)": factory("hpipm"),
-           "acados/hpipm ROBUST, uncondensed": functools.partial(AcadosLQBackend, hpipm_mode="ROBUST",
-                                                                 condense=False, **COLD),
-           "acados/hpipm SPEED, blocks of 3": functools.partial(AcadosLQBackend, **COLD)}
+#: label -> (backend name, its factory)
+SOLVERS = {"hpipm (CasADi, robust)": ("hpipm", factory("hpipm")),
+           "acados/hpipm ROBUST, uncondensed": ("acados/hpipm", functools.partial(
+               AcadosLQBackend, hpipm_mode="ROBUST", condense=False, **COLD)),
+           "acados/hpipm SPEED, blocks of 3": ("acados/hpipm", functools.partial(AcadosLQBackend, **COLD))}
 
 
 def recorded(scenario: str, N: int, steps: int = 40) -> list:
@@ -54,8 +55,7 @@ def main() -> None:
     N = int(sys.argv[2]) if len(sys.argv) > 2 else 50
     lqs = recorded(scenario, N)
     name0 = next(iter(SOLVERS))
-    sessions = {name: Session(name0 if name == name0 else "acados/hpipm", make, get_profile("default"), None)
-                for name, make in SOLVERS.items()}
+    sessions = {label: Session(name, make, get_profile("default"), None) for label, (name, make) in SOLVERS.items()}
     res = {name: [] for name in SOLVERS}
     for lq in lqs:
         for name, s in sessions.items():

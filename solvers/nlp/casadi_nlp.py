@@ -41,8 +41,8 @@ from .accuracy import kkt_measures
 from .conic_options import QP_PLUGINS, VIA_NLPSOL, conic_plugin, ipopt_options, qp_options
 from .ocp import MultipleShootingOCP, OCPProblem
 
-__all__ = ["FATROP_WARM", "NLPBackend", "NLPSession", "NLPWarmStart", "QP_PLUGINS", "SQP_MAX_ITER",
-           "SQP_MAX_ITER_LS", "backends", "conic_plugin", "parse", "profile_tol", "qp_options"]
+__all__ = ["FATROP_WARM", "NLPBackend", "NLPSession", "NLPWarmStart", "SQP_MAX_ITER", "SQP_MAX_ITER_LS",
+           "backends", "parse", "profile_tol"]
 
 NLP_TOL = {"default": 1e-6}  # profiles without eps_abs: the suite's explicit NLP default
 SQP_MAX_ITER = 50

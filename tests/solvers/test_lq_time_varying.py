@@ -41,7 +41,6 @@ def test_update_from_equals_a_fresh_compile(form):
         np.testing.assert_allclose(U, Ur, atol=1e-6)
 
 
-
 def test_new_values_in_some_rows_equal_a_fresh_compile():
     """New values in a few rows of C and D (as t5.2's relinearised tension rows), then in
     others, then in A alone: every matrix equals a fresh compile's, the rows changed before
@@ -62,6 +61,7 @@ def test_new_values_in_some_rows_equal_a_fresh_compile():
         lq = dataclasses.replace(lq, A=A, C=C, D=D)
         assert qp.update_from(lq) and qp.G is G
         _assert_same_problem(qp.problem(), lq.compile("sparse").problem())
+
 
 def test_update_from_refuses_another_layout():
     rng = np.random.default_rng(6)
